@@ -1,0 +1,70 @@
+"""The one console script: `glh <command> [options]`.
+
+    glh --help
+    glh glove --help
+
+Each command lives in its own module as `main(argv) -> int` and is imported
+only when run, so `glh --help` stays fast and a missing optional package only
+disables the commands that need it.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+#: command -> ("module:function", one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "up": ("deploy.up:main", "the main job on this machine: router, glove publisher and live monitor, supervised"),
+    "router": ("deploy.router:main", "an embedded Zenoh router (listens on tcp/127.0.0.1:7447 by default)"),
+    "glove": ("edge.glove.publisher:main", "the wearable edge publisher: glove samples, raw frames, events"),
+    "monitor": ("viewer.monitor:main", "print what arrives: rate, latency, gaps, force bar per finger"),
+    "calibrate": ("edge.glove.calibrate:main", "per-pad tactile calibration from standard weights"),
+}
+
+USAGE = """usage: glh <command> [options]
+
+Grasp Like Humans: glove demonstrations -> TK-STGN -> robotic hand, over Zenoh.
+
+commands:
+{commands}
+
+examples:
+  glh up --duration 30                      # the whole local pipeline, synthetic glove
+  glh router &                              # a router on tcp/127.0.0.1:7447
+  glh glove --source synthetic --rig demo   # publish glh/demo/glove/sample at 15 Hz
+  glh monitor --rig demo                    # watch it arrive
+
+`glh <command> --help` explains each command.
+"""
+
+
+def usage() -> str:
+    width = max(map(len, COMMANDS))
+    return USAGE.format(commands="\n".join(f"  {name:<{width}}  {text}" for name, (_, text) in COMMANDS.items()))
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(usage())
+        return 0
+    if argv[0] in ("-V", "--version"):
+        from importlib.metadata import version
+
+        print(f"glh {version('glh')}")
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"glh: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
+        return 2
+    module_name, _, func = COMMANDS[name][0].partition(":")
+    entry = getattr(importlib.import_module(module_name), func)
+    try:
+        return int(entry(rest) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,41 @@
+"""`glh router`: an embedded Zenoh router (zenoh-python in router mode, no separate binary).
+
+    glh router                                  # listens on tcp/127.0.0.1:7447
+    glh router --listen tcp/0.0.0.0:7447        # reachable from other hosts
+
+Runs until Ctrl-C / SIGTERM (or --duration S).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+
+from protocol.shutdown import stop_on_signals
+from protocol.zenoh_args import DEFAULT_ENDPOINT, add_zenoh_args, open_session
+
+
+def run(zargs: argparse.Namespace, stop: threading.Event, duration_s: float | None = None,
+        ready: threading.Event | None = None) -> None:
+    with open_session(zargs, router=True) as session:
+        endpoints = zargs.listen or [DEFAULT_ENDPOINT]
+        print(f"glh router {session.info.zid()} listening on {', '.join(endpoints)}", file=sys.stderr, flush=True)
+        if ready:
+            ready.set()
+        stop.wait(duration_s)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="glh router", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="examples:\n  glh router\n  glh router --listen tcp/0.0.0.0:7447")
+    add_zenoh_args(p, router=True)
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    a = p.parse_args(argv)
+    try:
+        run(a, stop_on_signals(), a.duration)
+    except Exception as e:  # zenoh raises ZError, e.g. when the port is taken
+        print(f"glh router: cannot start: {e} (is another router already listening there?)", file=sys.stderr)
+        return 2
+    return 0

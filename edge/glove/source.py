@@ -1,0 +1,111 @@
+"""What a glove source is, and the registry of named sources (STYLE.md 1-2).
+
+    glh glove --source synthetic --rig demo      # see `glh glove --help`
+
+A `GloveSource` produces, at every tick of the model-rate clock, the messages
+captured since the last tick: raw frames at their native rate, episode events,
+and one fused `GloveSample`. The publisher (edge/glove/publisher.py) stamps
+per-key `seq` numbers and puts them on Zenoh; tests and the bench call `step`
+directly. Sources are looked up by name in `SOURCES` ("module:Class") and
+imported lazily, so a missing vendor package only disables its own source.
+"""
+
+from __future__ import annotations
+
+import importlib
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any
+
+from protocol import keys
+from protocol.errors import ConfigError
+from protocol.messages import Message
+
+#: source name -> "module:Class"
+SOURCES: dict[str, str] = {
+    "synthetic": "edge.glove.synthetic:SyntheticSource",
+    "hardware": "edge.glove.hardware:HardwareSource",  # Noitom mocap + tactile board, either may be absent
+    "axis": "edge.glove.hardware:HardwareSource",  # the same, mocap only
+    "tactile": "edge.glove.hardware:HardwareSource",  # the same, tactile board only
+}
+
+
+@dataclass
+class GloveConfig:
+    """Everything a glove source and its publisher need; validated on creation."""
+
+    source: str = "synthetic"
+    rig: str = "rig1"
+    rate_hz: float = 15.0
+    duration_s: float | None = None
+    max_samples: int | None = None
+    seed: int = 0
+    skeleton: str | None = None  # template id or TOML path; default: the 18.5 cm hand of `side`
+    side: str = "right"
+    raw: bool = True  # also publish raw frames on glove/raw/<source>
+    objects: str = "seen"  # synthetic: which objects the demonstrator grasps
+    realtime: bool = True  # pace ticks on the wall clock (False: as fast as possible, for tests)
+    # hardware
+    mocap_url: str | None = None  # udp://HOST:PORT or tcp://HOST:PORT
+    rotation_order: str = "YXZ"
+    tactile_port: str | None = None
+    tactile_baud: int = 921600
+    calibration: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        keys.validate_rig(self.rig)
+        if self.source not in SOURCES:
+            raise ConfigError(f"unknown glove source {self.source!r}; known: {', '.join(SOURCES)}")
+        if not 0.5 <= self.rate_hz <= 1000:
+            raise ConfigError(f"--rate {self.rate_hz}: use 0.5..1000 Hz (the model runs at 15 Hz)")
+        if self.duration_s is not None and self.duration_s <= 0:
+            raise ConfigError(f"--duration {self.duration_s}: must be positive")
+        if self.max_samples is not None and self.max_samples <= 0:
+            raise ConfigError(f"--max-samples {self.max_samples}: must be positive")
+        if self.side not in ("left", "right"):
+            raise ConfigError(f"--side {self.side!r}: use left or right")
+        if self.source == "axis" and not self.mocap_url:
+            raise ConfigError("--source axis needs --mocap-url udp://HOST:PORT or tcp://HOST:PORT")
+        if self.source == "tactile" and not self.tactile_port:
+            raise ConfigError("--source tactile needs --tactile-port PATH")
+        if self.source == "hardware" and not (self.mocap_url or self.tactile_port):
+            raise ConfigError("--source hardware needs --mocap-url and/or --tactile-port")
+
+
+class GloveSource(ABC):
+    """One glove: opened in a `with`, stepped once per model tick."""
+
+    def __init__(self, cfg: GloveConfig):
+        self.cfg = cfg
+
+    def __enter__(self) -> GloveSource:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def open(self) -> None:
+        """Acquire devices; raise SourceError saying what to check if one is missing."""
+
+    def close(self) -> None:
+        """Release devices; must be idempotent."""
+
+    @abstractmethod
+    def step(self, t_capture_ns: int) -> list[Message]:
+        """Messages captured since the last tick, ending with this tick's GloveSample (seq left 0)."""
+
+    def stats(self) -> dict[str, int | float]:
+        """Counters for the status line (errors, frames, drops)."""
+        return {}
+
+
+def make_source(cfg: GloveConfig) -> GloveSource:
+    """Instantiate the source named by cfg.source (lazy import)."""
+    module_name, _, cls_name = SOURCES[cfg.source].partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as e:
+        raise ConfigError(f"glove source {cfg.source!r} is unavailable: {e}") from e
+    return getattr(module, cls_name)(cfg)

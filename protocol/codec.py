@@ -1,0 +1,174 @@
+"""The one codec: messages <-> msgpack bytes, with validation on the way in.
+
+    python -c "from protocol import codec; from protocol.messages import GloveSample as G; print(len(codec.encode(G.example())))"
+
+Wire form: a msgpack map {"schema": "glh.<Type>", "v": <version>, <field>: <value>, ...}.
+Numeric arrays travel as little-endian float32 bytes (row-major; a variable
+leading dimension is inferred from the length), bool masks as an integer bit
+mask, everything else as msgpack scalars, lists and maps.
+
+`decode(payload, key)` validates schema, version, field set, types, shapes,
+finiteness and ranges, that the schema fits the key, and that the rig in the
+message is the rig of the key. Any failure raises exactly one exception type,
+`DecodeError`, naming the key and the reason.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import lru_cache
+from typing import Any, TypeVar
+
+import msgpack
+import numpy as np
+
+from protocol import keys
+from protocol.errors import DecodeError, KeyExprError
+from protocol.messages import BY_SCHEMA, Event, GloveSample, Message, RawMocapFrame, RawTactileFrame
+from protocol.messages import Command, HandState, Target
+
+M = TypeVar("M", bound=Message)
+MAX_PAYLOAD_BYTES = 1 << 20  # no glh message comes near 1 MiB
+
+#: key kind (and raw-source name) -> the message type it carries
+KEY_SCHEMAS: dict[str, type[Message]] = {
+    "glove/sample": GloveSample,
+    "glove/raw/tactile": RawTactileFrame,
+    "glove/raw/mocap": RawMocapFrame,
+    "target": Target,
+    "command": Command,
+    "hand/state": HandState,
+    "event": Event,
+    "estop": Event,
+}
+
+
+def schema_for_key(key_expr: str) -> type[Message] | None:
+    """The message type a concrete key carries, or None (liveliness, unknown raw sources)."""
+    k = keys.parse(key_expr)
+    return KEY_SCHEMAS.get(f"{k.kind}/{k.name}" if k.kind == "glove/raw" else k.kind)
+
+
+@lru_cache(maxsize=None)
+def _fields(cls: type[Message]) -> tuple[dataclasses.Field, ...]:
+    return tuple(dataclasses.fields(cls))  # type: ignore[arg-type]
+
+
+def _mask_to_int(mask: np.ndarray) -> int:
+    return int(sum(1 << i for i, v in enumerate(mask) if v))
+
+
+def encode(msg: Message) -> bytes:
+    """Serialise a (valid) message; raises ValueError if the message is invalid."""
+    msg.validate()
+    out: dict[str, Any] = {"schema": msg.SCHEMA, "v": msg.VERSION}
+    for f in _fields(type(msg)):
+        v = getattr(msg, f.name)
+        kind = f.metadata["kind"]
+        if kind == "array":
+            out[f.name] = np.ascontiguousarray(v, dtype="<f4").tobytes()
+        elif kind == "mask":
+            out[f.name] = _mask_to_int(v)
+        elif kind in ("strings", "ints"):
+            out[f.name] = list(v)
+        else:
+            out[f.name] = v
+    return msgpack.packb(out, use_bin_type=True)
+
+
+def _decode_field(f: dataclasses.Field, v: Any) -> Any:
+    m = f.metadata
+    kind = m["kind"]
+    if kind == "array":
+        if not isinstance(v, (bytes, bytearray)):
+            raise ValueError(f"{f.name}: expected float32 bytes, got {type(v).__name__}")
+        shape = m["shape"]
+        inner = int(np.prod([s for s in shape[1:]], dtype=np.int64)) if len(shape) > 1 else 1
+        if len(v) % 4:
+            raise ValueError(f"{f.name}: {len(v)} bytes is not a whole number of float32")
+        n = len(v) // 4
+        a = np.frombuffer(v, dtype="<f4").astype(np.float32)
+        if shape[0] is None:
+            if n % inner:
+                raise ValueError(f"{f.name}: {n} floats do not fill rows of {inner}")
+            return a.reshape((n // inner, *shape[1:]))
+        want = int(np.prod(shape))
+        if n != want:
+            raise ValueError(f"{f.name}: {n} floats, expected {want} for shape {shape}")
+        return a.reshape(shape)
+    if kind == "mask":
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < (1 << m["n"]):
+            raise ValueError(f"{f.name}: expected a {m['n']}-bit mask")
+        return np.array([(v >> i) & 1 for i in range(m["n"])], dtype=bool)
+    if kind in ("strings", "ints") and isinstance(v, list):
+        return tuple(v)
+    return v
+
+
+def decode(payload: bytes | bytearray | memoryview, key: str | None = None, expect: type[M] | None = None) -> M:
+    """Decode and validate one payload received on `key`; raise DecodeError(key, reason)."""
+    try:
+        return _decode(bytes(payload), key, expect)  # type: ignore[return-value]
+    except DecodeError:
+        raise
+    except Exception as e:  # noqa: BLE001 - every failure becomes the one DecodeError
+        raise DecodeError(key, str(e) or type(e).__name__) from None
+
+
+def _decode(payload: bytes, key: str | None, expect: type[Message] | None) -> Message:
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise DecodeError(key, f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    try:
+        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True, max_bin_len=MAX_PAYLOAD_BYTES)
+    except Exception as e:  # noqa: BLE001
+        raise DecodeError(key, f"not msgpack ({type(e).__name__}: {e})") from None
+    if not isinstance(obj, dict):
+        raise DecodeError(key, f"expected a msgpack map, got {type(obj).__name__}")
+    schema, version = obj.pop("schema", None), obj.pop("v", None)
+    cls = BY_SCHEMA.get(schema) if isinstance(schema, str) else None
+    if cls is None:
+        raise DecodeError(key, f"unknown schema {schema!r}")
+    if version != cls.VERSION:
+        raise DecodeError(key, f"{schema} version {version!r} not supported (this build reads v{cls.VERSION})")
+    if expect is not None and cls is not expect:
+        raise DecodeError(key, f"expected {expect.SCHEMA}, got {schema}")
+    if key is not None:
+        try:
+            want = schema_for_key(key)
+            rig = keys.parse(key).rig
+        except KeyExprError as e:
+            raise DecodeError(key, str(e)) from None
+        if want is not None and cls is not want:
+            raise DecodeError(key, f"{schema} does not belong on this key (expected {want.SCHEMA})")
+        if obj.get("rig") != rig:
+            raise DecodeError(key, f"message rig {obj.get('rig')!r} differs from the key's rig {rig!r}")
+    fields = _fields(cls)
+    names = {f.name for f in fields}
+    unknown = sorted(str(k) for k in obj if k not in names)
+    if unknown:
+        raise DecodeError(key, f"{schema}: unknown field(s) {', '.join(unknown)}")
+    kwargs: dict[str, Any] = {}
+    for f in fields:
+        if f.name not in obj:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise DecodeError(key, f"{schema}: missing field {f.name}")
+            continue
+        try:
+            kwargs[f.name] = _decode_field(f, obj[f.name])
+        except ValueError as e:
+            raise DecodeError(key, f"{schema}: {e}") from None
+    try:
+        return cls(**kwargs)
+    except (ValueError, TypeError) as e:
+        raise DecodeError(key, f"{schema}: {e}") from None
+
+
+def key_for(msg: Message, raw_source: str | None = None) -> str:
+    """The key a message is published on (raw frames: glove/raw/tactile or glove/raw/mocap)."""
+    if isinstance(msg, RawTactileFrame):
+        return keys.glove_raw(msg.rig, raw_source or "tactile")
+    if isinstance(msg, RawMocapFrame):
+        return keys.glove_raw(msg.rig, raw_source or "mocap")
+    by_type = {GloveSample: keys.glove_sample, Target: keys.target, Command: keys.command,
+               HandState: keys.hand_state, Event: keys.event}
+    return by_type[type(msg)](msg.rig)

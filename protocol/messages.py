@@ -1,0 +1,321 @@
+"""Message types of the wire contract, with units in field names and shapes in metadata.
+
+    python -c "from protocol.messages import GloveSample; print(GloveSample.example())"
+
+Every message carries `rig`, `seq` (per publisher and key, monotonic) and the
+`t_capture_ns` of the glove sample it descends from (time.time_ns() on the
+capturing host), so any process can measure glove -> here latency and detect
+gaps. Arrays are float32 numpy arrays; the node axis is protocol.topology order.
+`validate()` checks shapes, finiteness, ranges and cross-field consistency and
+raises ValueError; protocol.codec turns that into a DecodeError naming the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from protocol.topology import NUM_HAND_JOINTS, NUM_NODES, SIDES
+
+FORCE_MAX_N = 30.0  # pads saturate near 20 N (paper §III-A); above 30 N is a fault
+ANGLE_MAX_RAD = math.pi
+ANGULAR_VELOCITY_MAX_RAD_S = 100.0
+BONE_LENGTH_MAX_M = 0.5
+ACTUATOR_FORCE_MAX_N = 200.0
+ACTUATOR_POSITION_MAX = 1e6  # raw actuator units (0-1000 Inspire, 0-4095 Ruiyan, radians sim)
+INT64_MAX = 2**63 - 1
+TEXT_MAX = 256
+EVENT_KINDS = (
+    "start", "stop", "label", "annotation", "phase", "gap", "watchdog", "safe_state", "estop", "error", "info",
+)
+
+
+# ---- field descriptors: the codec reads these -----------------------------------------
+
+def _f(kind: str, default: Any = dataclasses.MISSING, default_factory: Any = dataclasses.MISSING, **meta: Any):
+    return field(default=default, default_factory=default_factory, metadata={"kind": kind, **meta})
+
+
+def int_field(lo: int = 0, hi: int = INT64_MAX, default: Any = dataclasses.MISSING):
+    return _f("int", default, lo=lo, hi=hi)
+
+
+def float_field(lo: float = -math.inf, hi: float = math.inf, default: Any = dataclasses.MISSING):
+    return _f("float", default, lo=lo, hi=hi)
+
+
+def bool_field(default: Any = dataclasses.MISSING):
+    return _f("bool", default)
+
+
+def text_field(default: Any = dataclasses.MISSING, choices: tuple[str, ...] | None = None, max_len: int = TEXT_MAX):
+    return _f("text", default, choices=choices, max_len=max_len)
+
+
+def array_field(shape: tuple[int | None, ...], lo: float = -math.inf, hi: float = math.inf):
+    """float32 array; a leading None is a variable dimension (horizon P, actuators C)."""
+    return _f("array", shape=shape, lo=lo, hi=hi)
+
+
+def mask_field(n: int):
+    """(n,) bool array; travels as an integer bit mask (bit i = element i)."""
+    return _f("mask", n=n)
+
+
+def strings_field():
+    return _f("strings")
+
+
+def ints_field(lo: int = 0, hi: int = 2**32 - 1):
+    return _f("ints", lo=lo, hi=hi)
+
+
+def labels_field():
+    return _f("labels", default_factory=dict)
+
+
+def check_field(msg: Any, f: dataclasses.Field) -> None:
+    """Validate one field value in place (arrays are coerced to float32); raise ValueError."""
+    m, name, v = f.metadata, f.name, getattr(msg, f.name)
+    kind = m["kind"]
+    if kind == "int":
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+            raise ValueError(f"{name}: expected an integer, got {type(v).__name__}")
+        if not m["lo"] <= int(v) <= m["hi"]:
+            raise ValueError(f"{name}: {v} outside [{m['lo']}, {m['hi']}]")
+        object.__setattr__(msg, name, int(v))
+    elif kind == "float":
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
+            raise ValueError(f"{name}: expected a number, got {type(v).__name__}")
+        if not math.isfinite(v):
+            raise ValueError(f"{name}: not finite ({v})")
+        if not m["lo"] <= float(v) <= m["hi"]:
+            raise ValueError(f"{name}: {v} outside [{m['lo']}, {m['hi']}]")
+        object.__setattr__(msg, name, float(v))
+    elif kind == "bool":
+        if not isinstance(v, (bool, np.bool_)):
+            raise ValueError(f"{name}: expected a bool, got {type(v).__name__}")
+        object.__setattr__(msg, name, bool(v))
+    elif kind == "text":
+        if not isinstance(v, str):
+            raise ValueError(f"{name}: expected text, got {type(v).__name__}")
+        if len(v) > m["max_len"]:
+            raise ValueError(f"{name}: longer than {m['max_len']} characters")
+        if m["choices"] is not None and v not in m["choices"]:
+            raise ValueError(f"{name}: {v!r} is not one of {', '.join(m['choices'])}")
+    elif kind == "array":
+        a = np.asarray(v, dtype=np.float32)
+        shape = m["shape"]
+        if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+            want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+            raise ValueError(f"{name}: shape {a.shape} does not match {want}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"{name}: contains NaN or inf at index {int(np.flatnonzero(~np.isfinite(a.ravel()))[0])}")
+        if a.size and (a.min() < m["lo"] or a.max() > m["hi"]):
+            bad = int(np.flatnonzero((a.ravel() < m["lo"]) | (a.ravel() > m["hi"]))[0])
+            raise ValueError(f"{name}: value {a.ravel()[bad]:.6g} at index {bad} outside [{m['lo']}, {m['hi']}]")
+        object.__setattr__(msg, name, a)
+    elif kind == "mask":
+        a = np.asarray(v)
+        if a.shape != (m["n"],) or a.dtype.kind not in "bui":
+            raise ValueError(f"{name}: expected ({m['n']},) bools, got shape {a.shape} dtype {a.dtype}")
+        object.__setattr__(msg, name, a.astype(bool))
+    elif kind == "strings":
+        if not isinstance(v, (tuple, list)) or not all(isinstance(s, str) and len(s) <= TEXT_MAX for s in v):
+            raise ValueError(f"{name}: expected a list of short strings")
+        object.__setattr__(msg, name, tuple(v))
+    elif kind == "ints":
+        if not isinstance(v, (tuple, list)) or not all(
+            isinstance(i, (int, np.integer)) and not isinstance(i, bool) and m["lo"] <= i <= m["hi"] for i in v
+        ):
+            raise ValueError(f"{name}: expected a list of integers in [{m['lo']}, {m['hi']}]")
+        object.__setattr__(msg, name, tuple(int(i) for i in v))
+    elif kind == "labels":
+        if not isinstance(v, dict) or not all(
+            isinstance(k, str) and isinstance(x, str) and len(k) <= TEXT_MAX and len(x) <= TEXT_MAX
+            for k, x in v.items()
+        ):
+            raise ValueError(f"{name}: expected a map of short strings to short strings")
+        object.__setattr__(msg, name, dict(v))
+    else:  # pragma: no cover - a programming error in this module
+        raise AssertionError(kind)
+
+
+class Message:
+    """Base of every wire message: field-driven validation and array-aware equality."""
+
+    SCHEMA: ClassVar[str]
+    VERSION: ClassVar[int] = 1
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            check_field(self, f)
+        self.check()
+
+    def check(self) -> None:
+        """Cross-field rules of one message type (override)."""
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if isinstance(a, np.ndarray):
+                if not np.array_equal(a, b):
+                    return False
+            elif a != b:
+                return False
+        return True
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+def _same_length(msg: Any, names: tuple[str, ...], by: str) -> None:
+    n = len(getattr(msg, by))
+    for name in names:
+        if len(getattr(msg, name)) != n:
+            raise ValueError(f"{name}: {len(getattr(msg, name))} entries but {by} has {n}")
+
+
+# ---- the messages ---------------------------------------------------------------------
+
+@dataclass(eq=False)
+class GloveSample(Message):
+    """One fused glove sample at the model rate: x_i = [r_i, θ_i, θ̇_i, h_i] for the 25 nodes."""
+
+    SCHEMA: ClassVar[str] = "glh.GloveSample"
+    rig: str = text_field()
+    seq: int = int_field()
+    t_capture_ns: int = int_field()
+    side: str = text_field(choices=SIDES)
+    skeleton_id: str = text_field()
+    bone_length_m: np.ndarray = array_field((NUM_NODES,), 0.0, BONE_LENGTH_MAX_M)  # (25,) r
+    angle_rad: np.ndarray = array_field((NUM_NODES,), -ANGLE_MAX_RAD, ANGLE_MAX_RAD)  # (25,) θ
+    angular_velocity_rad_s: np.ndarray = array_field(
+        (NUM_NODES,), -ANGULAR_VELOCITY_MAX_RAD_S, ANGULAR_VELOCITY_MAX_RAD_S
+    )  # (25,) θ̇
+    force_n: np.ndarray = array_field((NUM_NODES,), 0.0, FORCE_MAX_N)  # (25,) h
+    pad_valid: np.ndarray = mask_field(NUM_NODES)  # (25,) False = dead / stuck / flagged pad
+    kinematics_valid: bool = bool_field(default=True)  # False when no mocap is present
+
+    @classmethod
+    def example(cls, rig: str = "rig1", seq: int = 0) -> GloveSample:
+        z = np.zeros(NUM_NODES, np.float32)
+        return cls(rig, seq, 0, "right", "hand-18.5cm-right", z + 0.03, z, z, z, np.ones(NUM_NODES, bool))
+
+
+@dataclass(eq=False)
+class RawTactileFrame(Message):
+    """One frame of the tactile board at its native rate (>= 200 Hz), raw and calibrated."""
+
+    SCHEMA: ClassVar[str] = "glh.RawTactileFrame"
+    rig: str = text_field()
+    seq: int = int_field()
+    t_capture_ns: int = int_field()
+    board_id: int = int_field(0, 0xFFFF)
+    board_seq: int = int_field(0, 0xFFFF)
+    raw_counts: np.ndarray = array_field((NUM_NODES,), 0.0, 65535.0)  # (25,) ADC counts
+    force_n: np.ndarray = array_field((NUM_NODES,), 0.0, FORCE_MAX_N)  # (25,) calibrated
+
+
+@dataclass(eq=False)
+class RawMocapFrame(Message):
+    """One mocap frame of one hand: the 20 hand joints' Euler angles and derived joint angles."""
+
+    SCHEMA: ClassVar[str] = "glh.RawMocapFrame"
+    rig: str = text_field()
+    seq: int = int_field()
+    t_capture_ns: int = int_field()
+    side: str = text_field(choices=SIDES)
+    frame_index: int = int_field(0, 2**32 - 1)
+    avatar: str = text_field()
+    rotation_deg: np.ndarray = array_field((NUM_HAND_JOINTS, 3), -7200.0, 7200.0)  # (20, 3) R1 R2 R3
+    angle_rad: np.ndarray = array_field((NUM_HAND_JOINTS,), -ANGLE_MAX_RAD, ANGLE_MAX_RAD)  # (20,) θ
+
+
+@dataclass(eq=False)
+class Target(Message):
+    """Model output: P-step predictions of θ and h per node and the steady-state flag."""
+
+    SCHEMA: ClassVar[str] = "glh.Target"
+    rig: str = text_field()
+    seq: int = int_field()
+    t_capture_ns: int = int_field()
+    t_infer_ns: int = int_field()
+    model: str = text_field()
+    angle_rad: np.ndarray = array_field((None, NUM_NODES), -ANGLE_MAX_RAD, ANGLE_MAX_RAD)  # (P, 25) θ̂
+    force_n: np.ndarray = array_field((None, NUM_NODES), 0.0, FORCE_MAX_N)  # (P, 25) ĥ
+    steady_prob: float = float_field(0.0, 1.0)  # b̂ as a probability
+
+    def check(self) -> None:
+        if self.angle_rad.shape != self.force_n.shape:
+            raise ValueError(f"force_n: shape {self.force_n.shape} differs from angle_rad {self.angle_rad.shape}")
+        if self.angle_rad.shape[0] == 0:
+            raise ValueError("angle_rad: horizon P must be at least 1")
+
+
+@dataclass(eq=False)
+class Command(Message):
+    """Actuator set-points for one hand, computed by the hybrid mapping."""
+
+    SCHEMA: ClassVar[str] = "glh.Command"
+    rig: str = text_field()
+    seq: int = int_field()
+    t_capture_ns: int = int_field()
+    t_command_ns: int = int_field()
+    profile: str = text_field()
+    actuator_names: tuple[str, ...] = strings_field()
+    setpoint: np.ndarray = array_field((None,), -ACTUATOR_POSITION_MAX, ACTUATOR_POSITION_MAX)  # (C,)
+    force_limit_n: np.ndarray = array_field((None,), 0.0, ACTUATOR_FORCE_MAX_N)  # (C,)
+    safe: bool = bool_field(default=False)  # True: this is the profile's safe-state command
+    reason: str = text_field(default="")
+
+    def check(self) -> None:
+        _same_length(self, ("setpoint", "force_limit_n"), "actuator_names")
+
+
+@dataclass(eq=False)
+class HandState(Message):
+    """Actuator state read back from the driver."""
+
+    SCHEMA: ClassVar[str] = "glh.HandState"
+    rig: str = text_field()
+    seq: int = int_field()
+    t_capture_ns: int = int_field()
+    t_read_ns: int = int_field()
+    profile: str = text_field()
+    actuator_names: tuple[str, ...] = strings_field()
+    position: np.ndarray = array_field((None,), -ACTUATOR_POSITION_MAX, ACTUATOR_POSITION_MAX)  # (C,)
+    force_n: np.ndarray = array_field((None,), -ACTUATOR_FORCE_MAX_N, ACTUATOR_FORCE_MAX_N)  # (C,)
+    status: tuple[int, ...] = ints_field()  # (C,) driver status codes
+    error: tuple[int, ...] = ints_field()  # (C,) driver error bits
+    safe_state: bool = bool_field(default=False)
+
+    def check(self) -> None:
+        _same_length(self, ("position", "force_n", "status", "error"), "actuator_names")
+
+
+@dataclass(eq=False)
+class Event(Message):
+    """Episode start/stop, labels and annotations, phases, gaps, watchdog and safe-state marks."""
+
+    SCHEMA: ClassVar[str] = "glh.Event"
+    rig: str = text_field()
+    seq: int = int_field()
+    t_capture_ns: int = int_field()
+    kind: str = text_field(choices=EVENT_KINDS)
+    episode: int = int_field(-1, 2**31 - 1, default=-1)  # -1: not tied to an episode
+    labels: dict[str, str] = labels_field()  # e.g. object=bottleS, demonstrator=d1, phase=closing
+
+
+MESSAGE_TYPES: tuple[type[Message], ...] = (
+    GloveSample, RawTactileFrame, RawMocapFrame, Target, Command, HandState, Event,
+)
+BY_SCHEMA: dict[str, type[Message]] = {t.SCHEMA: t for t in MESSAGE_TYPES}
