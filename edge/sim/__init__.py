@@ -1,1 +1,1 @@
-"""edge/sim"""
+"""The MuJoCo test bench: simulated hand, glove and objects (not built yet; see issue 4)."""
