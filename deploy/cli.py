@@ -20,6 +20,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "glove": ("edge.glove.publisher:main", "the wearable edge publisher: glove samples, raw frames, events"),
     "monitor": ("viewer.monitor:main", "print what arrives: rate, latency, gaps, force bar per finger"),
     "calibrate": ("edge.glove.calibrate:main", "per-pad tactile calibration from standard weights"),
+    "hand": ("edge.hand.cli:main", "the hand-controller: hybrid mapping, profiles, drivers, safety"),
+    "bench": ("deploy.bench:main", "benchmarks: recorder, sim, inference, pipeline, grasp"),
 }
 
 USAGE = """usage: glh <command> [options]
@@ -59,7 +61,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"glh: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
         return 2
     module_name, _, func = COMMANDS[name][0].partition(":")
-    entry = getattr(importlib.import_module(module_name), func)
+    try:
+        entry = getattr(importlib.import_module(module_name), func)
+    except ModuleNotFoundError as e:
+        if not (e.name or "").startswith(module_name.split(".")[0]):
+            raise
+        print(f"glh {name}: not available in this build ({e.name} is missing)", file=sys.stderr)
+        return 2
     try:
         return int(entry(rest) or 0)
     except KeyboardInterrupt:

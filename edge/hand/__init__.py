@@ -1,1 +1,8 @@
-"""The hand-controller: force-position hybrid mapping, hand profiles, drivers, safety (not built yet; see issue 6)."""
+"""The hand-controller: force-position hybrid mapping, hand profiles, drivers, safety (SPEC §6).
+
+    glh hand profiles && glh hand --rig demo --profile inspire-right --driver inspire --port sim://inspire
+
+profile.py (TOML profiles, profiles/*.toml) · mapping.py (c = Γθ(θ̂-θ) + Γh(ĥ-h)) · driver.py (HandDriver
+ABC + DRIVERS table) · inspire.py / ruiyan.py / ti5.py / ideal.py (drivers) · *_sim.py (simulated devices) ·
+controller.py (inbox, policies, safety, control loop) · service.py (Zenoh run) · cli.py (`glh hand`).
+"""

@@ -1,0 +1,37 @@
+"""`glh bench <name>`: benchmarks that print a table and, with --json FILE, the same figures as JSON.
+
+    glh bench recorder --json recorder.json
+    glh bench sim
+
+Each benchmark lives next to the code it measures as `main(argv) -> int` and
+reports medians and ratios against a baseline measured in the same run.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+#: benchmark -> ("module:function", what it measures)
+BENCHES: dict[str, tuple[str, str]] = {
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] in ("-h", "--help"):
+        width = max(map(len, BENCHES), default=0)
+        print("usage: glh bench <name> [options]\n\nbenchmarks:\n"
+              + "\n".join(f"  {n:<{width}}  {t}" for n, (_, t) in BENCHES.items())
+              + "\n\nexample:\n  glh bench recorder --json recorder.json\n\n`glh bench <name> --help` for options.")
+        return 0
+    if argv[0] not in BENCHES:
+        print(f"glh bench: unknown benchmark {argv[0]!r}; known: {', '.join(BENCHES)}", file=sys.stderr)
+        return 2
+    module_name, _, func = BENCHES[argv[0]][0].partition(":")
+    try:
+        entry = getattr(importlib.import_module(module_name), func)
+    except ModuleNotFoundError as e:
+        print(f"glh bench {argv[0]}: not available in this build ({e.name} is missing)", file=sys.stderr)
+        return 2
+    return int(entry(argv[1:]) or 0)

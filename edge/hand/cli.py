@@ -1,0 +1,132 @@
+"""`glh hand`: the hand-controller, its profiles, and profile checks.
+
+    glh hand --rig demo --profile inspire-right --driver inspire --port sim://inspire
+    glh hand --rig demo --profile ry-h1-left --driver ruiyan --can-interface virtual
+    glh hand --rig lab2 --profile ry-h1-left --driver ruiyan --can-interface socketcan --can-channel can0
+    glh hand --rig lab1 --profile inspire-left --driver inspire --port /dev/ttyUSB0 --policy admittance
+    glh hand --rig demo --profile sim --driver ideal --duration 10
+    glh hand profiles
+    glh hand check ti5-right-no-pinky
+    glh hand check ./my-hand.toml
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+import numpy as np
+
+from edge.hand.controller import DEFAULT_MODELS, POLICIES, ControllerConfig
+from edge.hand.driver import DRIVERS, DriverConfig, driver_class
+from edge.hand.profile import explain, load_profile, profiles
+from protocol.errors import GlhError
+from protocol.shutdown import stop_on_signals
+from protocol.zenoh_args import add_zenoh_args
+
+EPILOG = ("examples:\n" + "\n".join(l for l in (__doc__ or "").splitlines() if l.startswith("    glh hand"))
+          + "\n\nsubcommands: `glh hand profiles` lists the shipped profiles; `glh hand check PROFILE` explains one.\n"
+            "simulated devices: --port sim://inspire, --port sim://ti5, --can-interface virtual (ruiyan)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="glh hand", description=(__doc__ or "").split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG)
+    p.add_argument("--rig", default="rig1", help="rig name in the keys, glh/<rig>/... (default: rig1)")
+    p.add_argument("--profile", default="sim", help=f"hand profile name or .toml path ({', '.join(profiles())})")
+    p.add_argument("--driver", default=None, choices=sorted(DRIVERS), help="hand driver (default: the profile's)")
+    p.add_argument("--policy", default="model", choices=POLICIES,
+                   help="model: hybrid mapping of the model's targets; admittance: the paper's baseline")
+    p.add_argument("--rate", type=float, default=15.0, help="control rate in Hz = the model rate (default: 15)")
+    p.add_argument("--watchdog-periods", type=float, default=1.5,
+                   help="inputs older than this many control periods -> safe state (<= 2, default: 1.5)")
+    p.add_argument("--accept-model", action="append", default=None, metavar="NAME",
+                   help=f"accept targets from this model, repeatable (default: {', '.join(DEFAULT_MODELS)}); "
+                        "'*' accepts any")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--max-commands", type=int, default=None, metavar="N", help="stop after N commands")
+    d = p.add_argument_group("driver", "how to reach the hand")
+    d.add_argument("--port", default=None, help="serial port (inspire, ti5): /dev/ttyUSB0, or sim://inspire, sim://ti5")
+    d.add_argument("--baud", type=int, default=115200, help="serial baud rate (default: 115200)")
+    d.add_argument("--hand-id", type=int, default=1, help="Inspire RS485 hand id (default: 1)")
+    d.add_argument("--can-interface", default="virtual",
+                   help="python-can interface (ruiyan): socketcan for hardware; virtual = simulated motors")
+    d.add_argument("--can-channel", default="glh-ruiyan", help="CAN channel, e.g. can0 (default: glh-ruiyan)")
+    d.add_argument("--timeout", type=float, default=0.05, metavar="S", help="per-request timeout (default: 0.05)")
+    d.add_argument("--retries", type=int, default=3, help="retries before a driver error (default: 3)")
+    add_zenoh_args(p)
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def config_from_args(a: argparse.Namespace):
+    from edge.hand.service import HandConfig
+
+    models = tuple(a.accept_model) if a.accept_model else DEFAULT_MODELS
+    return HandConfig(
+        profile=a.profile, driver=a.driver,
+        controller=ControllerConfig(rig=a.rig, policy=a.policy, rate_hz=a.rate, watchdog_periods=a.watchdog_periods,
+                                    accept_models=() if "*" in models else models, duration_s=a.duration,
+                                    max_commands=a.max_commands),
+        driver_config=DriverConfig(port=a.port, baudrate=a.baud, hand_id=a.hand_id, can_interface=a.can_interface,
+                                   can_channel=a.can_channel, timeout_s=a.timeout, retries=a.retries))
+
+
+def cmd_profiles(argv: list[str]) -> int:
+    argparse.ArgumentParser(prog="glh hand profiles", description="list the shipped hand profiles").parse_args(argv)
+    for name in profiles():
+        try:
+            p = load_profile(name)
+            print(f"{name:<26}{p.kind:<15}{p.side:<6}C={p.num_actuators:<3} driver={p.driver:<8} {p.description}")
+        except GlhError as e:
+            print(f"{name:<26}INVALID: {e}")
+    return 0
+
+
+def cmd_check(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="glh hand check", description="validate and explain one hand profile",
+                                 epilog="example:\n    glh hand check inspire-right",
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("profile", help="profile name or .toml path")
+    a = ap.parse_args(argv)
+    try:
+        p = load_profile(a.profile)
+    except GlhError as e:
+        print(f"glh hand check: {e}", file=sys.stderr)
+        return 2
+    print(explain(p))
+    try:
+        driver_class(p.driver)
+        print(f"\n  driver {p.driver!r}: available")
+    except GlhError as e:
+        print(f"\n  driver {p.driver!r}: {e}")
+    return 0
+
+
+SUBCOMMANDS = {"profiles": cmd_profiles, "check": cmd_check}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in SUBCOMMANDS:
+        return SUBCOMMANDS[argv[0]](argv[1:])
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(name)s: %(message)s")
+    from edge.hand.service import run
+
+    try:
+        cfg = config_from_args(args)
+        res = run(cfg, args, stop=stop_on_signals())
+    except GlhError as e:
+        print(f"glh hand: {e}", file=sys.stderr)
+        return 2
+    st = res.stats
+    lat = np.array(st.latency_ms)
+    print(f"glh hand: {st.commands} commands, {st.safe_entries} safe-state entries, dropped {res.dropped or 0}"
+          + (f", latency p50 {np.median(lat):.2f} ms" if lat.size else "")
+          + f"; hand left in the safe state ({res.driver.profile.safe_state})", file=sys.stderr)
+    if st.error:
+        print(f"glh hand: driver error: {st.error}", file=sys.stderr)
+        return 3
+    return 0

@@ -1,0 +1,349 @@
+"""The hand-controller core, transport-free: inbox, policies, safety state machine, control loop.
+
+    python -c "from edge.hand.controller import demo; demo()"
+
+`Inbox` takes raw payloads (from Zenoh callbacks or a test), decodes and
+validates them and keeps the latest Target and GloveSample of its rig; every
+rejected message is counted by reason and never reaches a driver.
+`HandController.step()` turns (target, sample, hand state) into one set-point
+through a policy (`model`: the hybrid mapping; `admittance`: the paper's
+baseline) and the safety rules, which hold whatever the policy says:
+
+- set-points stay in [lo, hi] and move at most max_step per period; force
+  limits never exceed the profile's ceiling; an actuator whose measured force
+  (its pads on the glove, and the driver's reading where it has one) reaches
+  the ceiling may not close further, and backs off above 110 %;
+- once the model's steady flag holds (steady_prob >= steady_on) the grasp is
+  kept: no increments, except that an actuator whose measured force has
+  fallen by more than force_drop_fraction may close again; the latch is
+  released only below steady_off (hysteresis: no oscillation);
+- blocked fingers stay at their open position.
+
+`control_loop()` runs the watchdog: when the newest target or glove sample is
+older than `watchdog_periods` control periods (≤ 2) the driver gets the safe
+state at once and a `watchdog` Event is emitted; it resumes only on data that
+arrived after that. An estop applies the safe state and latches.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Callable, Literal, Protocol, get_args
+
+import numpy as np
+
+from edge.hand.driver import STATUS_UNMEASURED, DriverState, HandDriver
+from edge.hand.mapping import apply_increment, closing_part, hybrid_increment, node_force
+from edge.hand.profile import HandProfile
+from protocol import codec
+from protocol.errors import ConfigError, DecodeError, DriverError
+from protocol.keys import validate_rig
+from protocol.messages import Command, Event, GloveSample, HandState, Message, Target
+
+log = logging.getLogger("glh.hand")
+
+Policy = Literal["model", "admittance"]
+POLICIES: tuple[str, ...] = get_args(Policy)
+#: models whose targets the controller accepts by default (inference model names; extend with --accept-model)
+DEFAULT_MODELS: tuple[str, ...] = ("tk-stgn", "t-gcn", "k-gcn", "tk-gcn", "modified-act", "replay", "synthetic")
+
+
+@dataclass
+class ControllerConfig:
+    rig: str = "rig1"
+    policy: Policy = "model"
+    rate_hz: float = 15.0  # control rate = the model rate: one command per target
+    watchdog_periods: float = 1.5  # stale after this many periods; the safe state lands within 2
+    steady_on: float = 0.5
+    steady_off: float = 0.3
+    force_drop_fraction: float = 0.15
+    accept_models: tuple[str, ...] = DEFAULT_MODELS  # empty: accept any model name
+    duration_s: float | None = None
+    max_commands: int | None = None
+
+    def __post_init__(self) -> None:
+        validate_rig(self.rig)
+        if self.policy not in POLICIES:
+            raise ConfigError(f"policy: {self.policy!r} is not one of {', '.join(POLICIES)}")
+        if not 0 < self.rate_hz <= 1000:
+            raise ConfigError(f"rate_hz: {self.rate_hz} outside (0, 1000]")
+        if not 0 < self.watchdog_periods <= 2:
+            raise ConfigError(f"watchdog_periods: {self.watchdog_periods} outside (0, 2]")
+        if not 0 <= self.steady_off <= self.steady_on <= 1:
+            raise ConfigError("steady_off <= steady_on must both lie in [0, 1]")
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+# ---- inbox ---------------------------------------------------------------------------
+
+class Inbox:
+    """Latest valid Target / GloveSample of one rig, with arrival times; counts every drop by reason."""
+
+    def __init__(self, cfg: ControllerConfig):
+        self.cfg = cfg
+        self.cond = threading.Condition()
+        self.target: Target | None = None
+        self.sample: GloveSample | None = None
+        self.t_target = -math.inf  # time.monotonic() of arrival
+        self.t_sample = -math.inf
+        self.new_target = self.new_sample = False
+        self.estop: str | None = None  # reason, once an estop arrived
+        self.dropped: Counter[str] = Counter()
+        self.received: Counter[str] = Counter()
+
+    def _drop(self, key: str, reason: str) -> None:
+        self.dropped[reason.split(":")[0]] += 1
+        log.warning("dropped %s: %s", key, reason)
+
+    def offer(self, key: str, payload: bytes, kind: type[Message]) -> bool:
+        """Decode + validate one payload for `kind` (Target or GloveSample); True when kept."""
+        try:
+            msg = codec.decode(payload, key, expect=kind)
+        except DecodeError as e:
+            self._drop(key, f"malformed: {e.reason}")
+            return False
+        if msg.rig != self.cfg.rig:
+            self._drop(key, f"other rig: message for {msg.rig!r}")
+            return False
+        if isinstance(msg, Target) and self.cfg.accept_models and msg.model not in self.cfg.accept_models:
+            self._drop(key, f"unknown model: {msg.model!r} (accepted: {', '.join(self.cfg.accept_models)})")
+            return False
+        self.put(msg)
+        return True
+
+    def put(self, msg: Target | GloveSample) -> None:
+        with self.cond:
+            now = time.monotonic()
+            if isinstance(msg, Target):
+                self.target, self.t_target, self.new_target = msg, now, True
+            else:
+                self.sample, self.t_sample, self.new_sample = msg, now, True
+            self.received[type(msg).__name__] += 1
+            self.cond.notify_all()
+
+    def trigger_estop(self, reason: str = "estop") -> None:
+        with self.cond:
+            self.estop = reason
+            self.cond.notify_all()
+
+
+# ---- policies ------------------------------------------------------------------------
+
+class PolicyFn(Protocol):
+    def __call__(self, ctl: HandController, target: Target | None, sample: GloveSample,
+                 measured_n: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]: ...
+
+
+def model_policy(ctl: HandController, target: Target | None, sample: GloveSample,
+                 measured_n: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
+    """Hybrid mapping of the next-step prediction, with the steady-grasp latch. -> (increment, force limit, why)."""
+    p = ctl.profile
+    assert target is not None
+    c = hybrid_increment(p.gamma_theta, p.gamma_h, target.angle_rad[0], sample.angle_rad,
+                         target.force_n[0], sample.force_n, sample.pad_valid, sample.kinematics_valid)  # (C,)
+    reason = "hybrid"
+    if ctl.steady_ref_n is None and target.steady_prob >= ctl.cfg.steady_on:
+        ctl.steady_ref_n = measured_n.copy()
+    elif ctl.steady_ref_n is not None and target.steady_prob < ctl.cfg.steady_off:
+        ctl.steady_ref_n = None
+    if ctl.steady_ref_n is not None:
+        fell = measured_n < (1.0 - ctl.cfg.force_drop_fraction) * ctl.steady_ref_n
+        c = np.where(fell, closing_part(c, p.direction), 0.0)
+        reason = "steady: re-grip " + ",".join(np.array(p.actuator_names)[fell]) if fell.any() else "steady: hold"
+    return c, p.force_ceiling_n, reason
+
+
+def admittance_policy(ctl: HandController, target: Target | None, sample: GloveSample,
+                      measured_n: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
+    """Paper §V-C: each finger closes independently under position control, closure capped, to 80 % torque."""
+    p, a = ctl.profile, ctl.profile.admittance
+    want_n = np.minimum(a.torque_fraction * p.force_max_n, p.force_ceiling_n)  # (C,)
+    cap = p.open_position + a.closure_cap * (p.closed_position - p.open_position)  # (C,)
+    room = (cap - ctl.setpoint) * p.direction  # (C,) >= 0 while below the cap
+    step = np.minimum(a.step_fraction * p.max_step, np.maximum(room, 0.0))
+    c = np.where(measured_n < want_n, p.direction * step, 0.0)
+    return c, want_n, "admittance"
+
+
+POLICY_TABLE: dict[str, PolicyFn] = {"model": model_policy, "admittance": admittance_policy}
+
+
+# ---- the controller ------------------------------------------------------------------
+
+class HandController:
+    """Safety-wrapped set-point computation for one hand; holds the current set-point."""
+
+    def __init__(self, profile: HandProfile, cfg: ControllerConfig, driver_measures_force: bool = True):
+        self.profile, self.cfg = profile, cfg
+        self.policy = POLICY_TABLE[cfg.policy]
+        self.setpoint = profile.open_position.copy()  # (C,)
+        self.steady_ref_n: np.ndarray | None = None  # (C,) forces when the steady latch closed
+        self.uses_driver_force = driver_measures_force
+
+    def measured_force(self, sample: GloveSample, state: DriverState | None) -> np.ndarray:
+        """(C,) N: the largest valid pad force of each actuator's nodes, or the driver's reading if higher."""
+        f = node_force(self.profile.gamma_h, sample.force_n, sample.pad_valid)
+        if state is not None and self.uses_driver_force:
+            measured = np.array([s != STATUS_UNMEASURED for s in state.status])
+            f = np.where(measured, np.maximum(f, np.abs(state.force_n)), f)
+        return f
+
+    def step(self, target: Target | None, sample: GloveSample,
+             state: DriverState | None) -> tuple[np.ndarray, np.ndarray, str]:
+        """One control period -> ((C,) set-point, (C,) force limit N, reason). Never exceeds the profile."""
+        p = self.profile
+        measured = self.measured_force(sample, state)
+        c, force_limit, reason = self.policy(self, target, sample, measured)
+        c = np.nan_to_num(np.asarray(c, np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+        at_ceiling = measured >= p.force_ceiling_n
+        c = np.where(at_ceiling, c - closing_part(c, p.direction), c)  # no closing at the ceiling
+        over = measured > 1.1 * p.force_ceiling_n
+        c = np.where(over, -p.direction * 0.25 * p.max_step, c)  # back off above 110 %
+        c = np.where(p.blocked, 0.0, c)
+        sp = apply_increment(self.setpoint, c, p.max_step, p.lo, p.hi)
+        sp = np.where(p.blocked, p.open_position, sp)
+        limit = np.clip(np.nan_to_num(force_limit, nan=0.0), 0.0, p.force_ceiling_n)
+        self.setpoint = sp
+        return sp.copy(), limit, reason + (" (ceiling)" if at_ceiling.any() else "")
+
+    def reset_to(self, setpoint: np.ndarray) -> None:
+        """After a safe state: continue from where the hand was left."""
+        self.setpoint = self.profile.clamp(np.asarray(setpoint, np.float64))
+        self.steady_ref_n = None
+
+
+# ---- the loop ------------------------------------------------------------------------
+
+@dataclass
+class LoopStats:
+    commands: int = 0
+    states: int = 0
+    safe_entries: int = 0
+    latency_ms: list[float] = field(default_factory=list)  # t_capture -> command, per command
+    error: str | None = None
+
+
+Mode = Literal["waiting", "active", "safe", "estop"]
+
+
+def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Callable[[Message], None],
+                 stop: threading.Event, cfg: ControllerConfig, profile_name: str | None = None,
+                 stats: LoopStats | None = None) -> LoopStats:
+    """Run until stop/duration/max_commands; on any exit the caller's `with driver` applies the safe state."""
+    p, stats = ctl.profile, stats if stats is not None else LoopStats()
+    names, name = p.actuator_names, profile_name or p.name
+    period = cfg.period_s
+    stale_s = cfg.watchdog_periods * period
+    mode: Mode = "waiting"
+    t_safe = -math.inf  # monotonic time of the last safe entry: resume only on data newer than it
+    t_end = time.monotonic() + cfg.duration_s if cfg.duration_s else math.inf
+    t_capture = 0
+    state: DriverState | None = None
+
+    def event(kind: str, **labels: str) -> None:
+        emit(Event(cfg.rig, 0, t_capture, kind, labels={k: str(v) for k, v in labels.items()}))
+
+    def publish_state() -> None:
+        nonlocal state
+        state = driver.read()
+        emit(HandState(cfg.rig, 0, t_capture, state.t_read_ns, name, names, state.position, state.force_n,
+                       state.status, state.error, safe_state=mode in ("safe", "estop", "waiting")))
+        stats.states += 1
+
+    def go_safe(kind: str, reason: str) -> None:
+        nonlocal mode, t_safe
+        driver.safe()
+        t_safe = time.monotonic()
+        sp = driver.last_setpoint if driver.last_setpoint is not None else p.open_position
+        ctl.reset_to(sp)
+        mode = "estop" if kind == "estop" else "safe"
+        stats.safe_entries += 1
+        emit(Command(cfg.rig, 0, t_capture, time.time_ns(), name, names, ctl.setpoint, p.force_ceiling_n,
+                     safe=True, reason=reason))
+        event(kind, reason=reason, safe_state=p.safe_state)
+        log.warning("%s: %s -> safe state (%s)", cfg.rig, reason, p.safe_state)
+
+    needs_target = cfg.policy == "model"
+    try:
+        driver.safe()  # start from the safe state, like after a stop
+        ctl.reset_to(driver.last_setpoint if driver.last_setpoint is not None else p.open_position)
+        while not stop.is_set():
+            with inbox.cond:
+                now = time.monotonic()
+                deadlines = [now + period, t_end]
+                if mode == "active":  # wake exactly when the inputs turn stale
+                    deadlines += [inbox.t_sample + stale_s] + ([inbox.t_target + stale_s] if needs_target else [])
+                fresh = inbox.new_target if needs_target else inbox.new_sample
+                if not fresh and inbox.estop is None:
+                    inbox.cond.wait(max(0.0, min(deadlines) - now))
+                now = time.monotonic()
+                target, sample = inbox.target, inbox.sample
+                t_in = min(inbox.t_sample, inbox.t_target if needs_target else math.inf)
+                fresh = inbox.new_target if needs_target else inbox.new_sample
+                if fresh:
+                    inbox.new_target = inbox.new_sample = False
+                estop = inbox.estop
+            if stop.is_set() or now >= t_end:
+                break
+            if estop is not None:
+                if mode != "estop":
+                    go_safe("estop", estop)
+                continue
+            stale = now - t_in > stale_s
+            if stale:
+                if mode == "active":
+                    go_safe("watchdog", f"inputs older than {stale_s * 1e3:.0f} ms")
+                if mode != "active" and not fresh:
+                    publish_state()  # keep reporting while waiting
+                continue
+            if mode != "active":
+                if t_in <= t_safe or sample is None or (needs_target and target is None):
+                    continue  # resume only on data that arrived after the safe state
+                mode = "active"
+                event("info", reason="resumed on fresh data")
+            if not fresh:
+                publish_state()
+                continue
+            assert sample is not None
+            t_capture = (target.t_capture_ns if target is not None and needs_target else sample.t_capture_ns)
+            sp, limit, reason = ctl.step(target if needs_target else None, sample, state)
+            driver.send(sp, limit)
+            t_cmd = time.time_ns()
+            emit(Command(cfg.rig, 0, t_capture, t_cmd, name, names, sp, limit, reason=reason))
+            stats.commands += 1
+            stats.latency_ms.append((t_cmd - t_capture) / 1e6)
+            publish_state()
+            if cfg.max_commands and stats.commands >= cfg.max_commands:
+                break
+    except DriverError as e:
+        stats.error = str(e)
+        log.error("%s: driver error: %s", cfg.rig, e)
+        try:
+            event("error", reason=str(e)[:200])
+        except Exception:  # pragma: no cover - publishing must not hide the driver error
+            pass
+    return stats
+
+
+def demo() -> None:
+    from edge.hand.ideal import IdealHandDriver
+    from edge.hand.profile import load_profile
+
+    p = load_profile("inspire-right")
+    cfg = ControllerConfig(rig="demo")
+    ctl = HandController(p, cfg, driver_measures_force=False)
+    s = GloveSample.example("demo")
+    z = np.zeros((1, 25), np.float32)
+    for k in range(5):
+        t = Target("demo", k, 0, 0, "tk-stgn", z + 0.1 * (k + 1), z + 1.0, 0.0)
+        sp, lim, why = ctl.step(t, s, None)
+        print(k, np.round(sp, 1), why)
+    del IdealHandDriver

@@ -1,0 +1,128 @@
+"""`glh hand` run: the hand-controller process over Zenoh (run(cfg) + the wiring; the CLI is edge/hand/cli.py).
+
+    glh hand --rig demo --profile inspire-right --driver inspire --port sim://inspire
+
+Subscribes `glh/<rig>/target`, `glh/<rig>/glove/sample` and `glh/<rig>/estop`;
+publishes `glh/<rig>/command`, `glh/<rig>/hand/state` and `glh/<rig>/event`
+(watchdog, estop, error, info), each with its own contiguous seq; holds the
+liveliness token `glh/<rig>/alive/hand`. The driver is opened in the same
+`with` as the session, so any way out (end of --duration, Ctrl-C, SIGTERM, an
+exception in the loop) leaves the hand in the profile's safe state.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import threading
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from edge.hand.controller import DEFAULT_MODELS, ControllerConfig, HandController, Inbox, LoopStats, control_loop
+from edge.hand.driver import DriverConfig, HandDriver, make_driver
+from edge.hand.profile import load_profile
+from protocol import codec, keys
+from protocol.messages import GloveSample, Message, Target
+from protocol.zenoh_args import open_session
+
+log = logging.getLogger("glh.hand")
+
+
+@dataclass
+class HandConfig:
+    """Everything `glh hand` needs: which hand, how to reach it, how to control it."""
+
+    profile: str = "sim"
+    driver: str | None = None  # None: the profile's default driver
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    driver_config: DriverConfig = field(default_factory=DriverConfig)
+    status_every_s: float = 1.0
+
+
+@dataclass
+class RunResult:
+    stats: LoopStats
+    dropped: dict[str, int]
+    received: dict[str, int]
+    driver: HandDriver
+
+
+def run(cfg: HandConfig, zargs: argparse.Namespace, stop: threading.Event | None = None,
+        driver: HandDriver | None = None) -> RunResult:
+    """Open the driver and a Zenoh session; control until duration/max_commands/stop; leave the hand safe."""
+    import zenoh
+
+    stop = stop or threading.Event()
+    profile = load_profile(cfg.profile)
+    ctl_cfg = cfg.controller
+    rig = ctl_cfg.rig
+    driver = driver or make_driver(cfg.driver or profile.driver, profile, cfg.driver_config)
+    inbox = Inbox(ctl_cfg)
+    stats = LoopStats()
+    seq: dict[str, int] = defaultdict(int)
+    lock = threading.Lock()
+    with driver, open_session(zargs) as session:
+        pubs = {k: session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+                for k in (keys.command(rig), keys.hand_state(rig), keys.event(rig))}
+
+        def emit(msg: Message) -> None:
+            key = codec.key_for(msg)
+            with lock:
+                msg.seq = seq[key]  # type: ignore[attr-defined]
+                seq[key] += 1
+                pubs[key].put(codec.encode(msg))
+
+        def on(kind: type[Message]):
+            return lambda s: inbox.offer(str(s.key_expr), s.payload.to_bytes(), kind)
+
+        subs = [session.declare_subscriber(keys.target(rig), on(Target)),
+                session.declare_subscriber(keys.glove_sample(rig), on(GloveSample)),
+                session.declare_subscriber(keys.estop(rig), lambda s: inbox.trigger_estop(
+                    f"estop on {s.key_expr}"))]
+        token = session.liveliness().declare_token(keys.alive(rig, "hand"))
+        quiet = threading.Event()
+        status = threading.Thread(target=_status, args=(cfg, inbox, driver, stats, quiet), daemon=True)
+        ctl = HandController(profile, ctl_cfg, driver_measures_force=driver.measures_force)
+        log.info("hand %s: profile %s, driver %s, policy %s, %.1f Hz", rig, profile.name, driver.name,
+                 ctl_cfg.policy, ctl_cfg.rate_hz)
+        try:
+            if cfg.status_every_s:
+                status.start()
+            control_loop(ctl, driver, inbox, emit, stop, ctl_cfg, profile.name, stats)
+        finally:
+            for s in subs:
+                s.undeclare()
+            quiet.set()
+            token.undeclare()
+            driver.safe()  # now, so the safe command is on the wire; the `with` applies it again (idempotent)
+            emit_safe(emit, ctl, driver, rig, profile.name, "shutdown")
+            for p in pubs.values():
+                p.undeclare()
+    return RunResult(stats, dict(inbox.dropped), dict(inbox.received), driver)
+
+
+def emit_safe(emit, ctl: HandController, driver: HandDriver, rig: str, profile: str, reason: str) -> None:
+    from protocol.messages import Command
+
+    sp = driver.last_setpoint if driver.last_setpoint is not None else ctl.profile.open_position
+    try:
+        emit(Command(rig, 0, 0, time.time_ns(), profile, ctl.profile.actuator_names, sp,
+                     ctl.profile.force_ceiling_n, safe=True, reason=reason))
+    except Exception as e:  # pragma: no cover - the session may already be gone
+        log.debug("could not publish the final safe command: %s", e)
+
+
+def _status(cfg: HandConfig, inbox: Inbox, driver: HandDriver, st: LoopStats, quiet: threading.Event) -> None:
+    t0 = time.monotonic()
+    while not quiet.wait(cfg.status_every_s):
+        lat = np.array(st.latency_ms[-100:])
+        print(f"hand {cfg.controller.rig} [{driver.name}] t={time.monotonic() - t0:5.1f}s "
+              f"commands={st.commands} rx={dict(inbox.received)} dropped={dict(inbox.dropped)} safe={driver.in_safe_state}"
+              + (f" latency p50={np.median(lat):.2f} ms" if lat.size else ""), file=sys.stderr, flush=True)
+
+
+__all__ = ["DEFAULT_MODELS", "HandConfig", "RunResult", "run"]

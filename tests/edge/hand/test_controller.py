@@ -1,0 +1,208 @@
+import threading
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from edge.hand.controller import ControllerConfig, HandController, Inbox, control_loop
+from edge.hand.ideal import IdealHandDriver
+from edge.hand.profile import load_profile, profiles
+from protocol import codec
+from protocol.messages import Command, Event, GloveSample, Target
+from protocol.topology import NODE_INDEX
+
+Z = np.zeros(25, np.float32)
+
+
+def sample(rig="r", force=None, angle=None):
+    s = GloveSample.example(rig)
+    if force is not None:
+        s.force_n = np.asarray(force, np.float32)
+    if angle is not None:
+        s.angle_rad = np.asarray(angle, np.float32)
+    return s
+
+
+def target(rig="r", angle=None, force=None, steady=0.0, model="tk-stgn", p=2):
+    a = np.zeros((p, 25), np.float32) if angle is None else np.tile(np.asarray(angle, np.float32), (p, 1))
+    f = np.zeros((p, 25), np.float32) if force is None else np.tile(np.asarray(force, np.float32), (p, 1))
+    return Target(rig, 0, time.time_ns(), time.time_ns(), model, a, f, steady)
+
+
+arrays = st.lists(st.floats(-3.0, 3.0, width=32, allow_subnormal=False), min_size=25, max_size=25)
+forces = st.lists(st.floats(0, 30, width=32, allow_subnormal=False), min_size=25, max_size=25)
+
+
+@settings(max_examples=60, deadline=None)
+@given(name=st.sampled_from(profiles()), policy=st.sampled_from(["model", "admittance"]),
+       steps=st.lists(st.tuples(arrays, forces, arrays, forces, st.floats(0, 1)), min_size=1, max_size=6))
+def test_fuzz_no_command_exceeds_the_profile(name, policy, steps):
+    p = load_profile(name)
+    ctl = HandController(p, ControllerConfig(rig="r", policy=policy))
+    prev = ctl.setpoint.copy()
+    for ta, tf, sa, sf, steady in steps:
+        sp, limit, _ = ctl.step(target(angle=ta, force=tf, steady=steady), sample(force=sf, angle=sa), None)
+        assert (sp >= p.lo).all() and (sp <= p.hi).all()
+        assert (np.abs(sp - prev) <= p.max_step + 1e-9).all()
+        assert (limit >= 0).all() and (limit <= p.force_ceiling_n).all()
+        assert np.array_equal(sp[p.blocked], p.open_position[p.blocked])
+        Command("r", 0, 0, 0, p.name, p.actuator_names, sp, limit)  # and it is a valid wire message
+        prev = sp
+
+
+def test_steady_flag_holds_the_grasp_until_force_falls():
+    p = load_profile("inspire-right")
+    ctl = HandController(p, ControllerConfig(rig="r"))
+    closing = np.full(25, 0.3, np.float32)
+    f = np.zeros(25, np.float32)
+    f[NODE_INDEX["Index3"]] = 4.0
+    sp1, _, _ = ctl.step(target(angle=closing), sample(force=f), None)
+    sp2, _, why = ctl.step(target(angle=closing, steady=0.9), sample(force=f), None)
+    sp3, _, why3 = ctl.step(target(angle=-closing, steady=0.4), sample(force=f), None)  # 0.4 > steady_off
+    assert why.startswith("steady") and np.array_equal(sp2, sp1) and np.array_equal(sp3, sp1)
+    f2 = f.copy()
+    f2[NODE_INDEX["Index3"]] = 1.0  # the index pad's force fell: the index may re-grip, nothing else moves
+    sp4, _, why4 = ctl.step(target(angle=closing, steady=0.9), sample(force=f2), None)
+    i = p.actuator_names.index("index")
+    assert "re-grip index" in why4 and sp4[i] < sp1[i]
+    assert np.array_equal(np.delete(sp4, i), np.delete(sp1, i))
+    sp5, _, why5 = ctl.step(target(angle=-closing, steady=0.1), sample(force=f), None)  # latch released
+    assert why5 == "hybrid" and (sp5 > sp4).all()
+
+
+def test_ceiling_stops_closing():
+    p = load_profile("inspire-right")
+    ctl = HandController(p, ControllerConfig(rig="r"))
+    f = np.zeros(25, np.float32)
+    f[NODE_INDEX["Index3"]] = 6.0  # = ceiling
+    sp, _, why = ctl.step(target(angle=np.full(25, 0.5), force=np.full(25, 20.0)), sample(force=f), None)
+    i = p.actuator_names.index("index")
+    assert sp[i] == p.open_position[i] and "ceiling" in why
+
+
+def test_admittance_closes_each_finger_to_its_cap():
+    p = load_profile("inspire-right")
+    ctl = HandController(p, ControllerConfig(rig="r", policy="admittance"))
+    f = np.zeros(25, np.float32)
+    f[NODE_INDEX["Index3"]] = 5.0  # 80 % of 10 N = 8 N > ceiling 6 N: want = 6 N; 5 N keeps closing
+    for _ in range(100):
+        sp, limit, _ = ctl.step(None, sample(force=f), None)
+    cap = p.open_position + p.admittance.closure_cap * (p.closed_position - p.open_position)
+    np.testing.assert_allclose(sp, cap)
+    np.testing.assert_allclose(limit, np.minimum(0.8 * p.force_max_n, p.force_ceiling_n))
+    f[NODE_INDEX["Index3"]] = 6.0
+    ctl2 = HandController(p, ControllerConfig(rig="r", policy="admittance"))
+    sp2, _, _ = ctl2.step(None, sample(force=f), None)
+    assert sp2[p.actuator_names.index("index")] == p.open_position[2]
+
+
+# ---- inbox: bad input never reaches a driver ------------------------------------------
+
+def test_inbox_drops_bad_input_and_counts_it():
+    inbox = Inbox(ControllerConfig(rig="r"))
+    good = codec.encode(target())
+    assert inbox.offer("glh/r/target", good, Target)
+    assert not inbox.offer("glh/r/target", codec.encode(target(rig="other")), Target)
+    assert not inbox.offer("glh/r/target", codec.encode(target(model="mystery")), Target)
+    assert not inbox.offer("glh/r/target", b"\x93garbage", Target)
+    nan = good.replace(np.float32(0).tobytes() * 4, np.float32(np.nan).tobytes() * 4, 1)
+    assert not inbox.offer("glh/r/target", nan, Target)
+    assert not inbox.offer("glh/r/target", codec.encode(sample()), Target)  # wrong type on the key
+    assert inbox.dropped == {"unknown model": 1, "malformed": 4}  # the codec rejects a rig other than the key's
+    assert inbox.received["Target"] == 1
+
+
+# ---- the loop: watchdog, resume, estop --------------------------------------------------
+
+class Loop:
+    def __init__(self, profile="inspire-right", rate_hz=50.0, **kw):
+        self.p = load_profile(profile)
+        self.cfg = ControllerConfig(rig="r", rate_hz=rate_hz, **kw)
+        self.inbox = Inbox(self.cfg)
+        self.driver = IdealHandDriver(self.p)
+        self.events: list[Event] = []
+        self.commands: list[Command] = []
+        self.got_command = threading.Event()
+        self.got_event = threading.Event()
+        self.stop = threading.Event()
+        self.ctl = HandController(self.p, self.cfg, driver_measures_force=False)
+        self.thread = threading.Thread(target=self._run)
+
+    def emit(self, m):
+        if isinstance(m, Event):
+            self.events.append(m)
+            self.got_event.set()
+        elif isinstance(m, Command) and not m.safe:
+            self.commands.append(m)
+            self.got_command.set()
+
+    def _run(self):
+        with self.driver:
+            self.stats = control_loop(self.ctl, self.driver, self.inbox, self.emit, self.stop, self.cfg)
+
+    def __enter__(self):
+        self.driver_open = self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        self.thread.join(5)
+        assert not self.thread.is_alive()
+
+    def feed(self, n=1, angle=0.2):
+        for _ in range(n):
+            self.got_command.clear()
+            self.inbox.put(sample("r"))
+            self.inbox.put(target(angle=np.full(25, angle)))
+            assert self.got_command.wait(2.0)
+
+
+def test_watchdog_safe_state_within_two_periods():
+    with Loop(rate_hz=50.0) as loop:
+        loop.feed(5)
+        assert not loop.driver.in_safe_state
+        loop.driver.safe_applied.clear()
+        t_last = time.time_ns()  # the stream stops here
+        assert loop.driver.safe_applied.wait(2.0)
+        dt_s = (loop.driver.safe_times_ns[-1] - t_last) / 1e9
+        assert dt_s <= 2 * loop.cfg.period_s, f"safe state after {dt_s * 1e3:.1f} ms"
+        assert any(e.kind == "watchdog" for e in loop.events)
+        np.testing.assert_array_equal(loop.driver.position, loop.p.open_position)
+        # stale data does not resume; fresh data does
+        n = len(loop.commands)
+        loop.feed(1)
+        assert len(loop.commands) == n + 1 and not loop.driver.in_safe_state
+
+
+def test_estop_stops_at_once_and_latches():
+    with Loop(rate_hz=20.0) as loop:
+        loop.feed(3)
+        loop.driver.safe_applied.clear()
+        t0 = time.monotonic()
+        loop.inbox.trigger_estop("test")
+        assert loop.driver.safe_applied.wait(2.0)
+        assert time.monotonic() - t0 < loop.cfg.period_s
+        loop.got_command.clear()
+        loop.inbox.put(sample("r"))
+        loop.inbox.put(target())
+        assert not loop.got_command.wait(0.2)  # latched: nothing moves after an estop
+    assert any(e.kind == "estop" for e in loop.events)
+
+
+def test_driver_error_ends_the_loop_in_the_safe_state():
+    with Loop(rate_hz=50.0) as loop:
+        loop.feed(2)
+        loop.driver.fail_reads = True
+        loop.inbox.put(sample("r"))
+        loop.inbox.put(target())
+        loop.thread.join(2.0)
+        assert not loop.thread.is_alive()
+    assert "read failure" in loop.stats.error
+    assert loop.driver.in_safe_state and any(e.kind == "error" for e in loop.events)
+
+
+def test_config_rejects_a_watchdog_beyond_two_periods():
+    with pytest.raises(ValueError, match="watchdog_periods"):
+        ControllerConfig(watchdog_periods=3)
