@@ -14,6 +14,8 @@ import sys
 
 #: benchmark -> ("module:function", what it measures)
 BENCHES: dict[str, tuple[str, str]] = {
+    "recorder": ("recorder.bench:main", "sustained zero-loss recording rate over Zenoh vs the bare mcap writer"),
+    "sim": ("edge.sim.bench:main", "simulator real-time factor, full episodes vs bare physics"),
 }
 
 

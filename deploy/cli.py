@@ -21,6 +21,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "monitor": ("viewer.monitor:main", "print what arrives: rate, latency, gaps, force bar per finger"),
     "calibrate": ("edge.glove.calibrate:main", "per-pad tactile calibration from standard weights"),
     "hand": ("edge.hand.cli:main", "the hand-controller: hybrid mapping, profiles, drivers, safety"),
+    "record": ("recorder.cli:main", "record every glh/** key to MCAP + Rerun; `glh record recover FILE`"),
+    "sim": ("edge.sim.cli:main", "the MuJoCo test bench: `glh sim demos`, `glh sim hold`, `glh sim scene`"),
     "bench": ("deploy.bench:main", "benchmarks: recorder, sim, inference, pipeline, grasp"),
 }
 

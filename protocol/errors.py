@@ -6,7 +6,8 @@
     ├── ConfigError               a config/profile/calibration file is invalid (names file + field)
     ├── SourceError               a glove source cannot start or lost its device
     │   └── FrameError            one raw frame (BVH packet, serial frame) is malformed
-    └── DriverError               a hand driver failed (later issues)
+    ├── DriverError               a hand driver failed to talk to its hand
+    └── SimulationError           the physics blew up (NaN / runaway state)
 
     python -c "from protocol.errors import DecodeError; raise DecodeError('glh/r1/target', 'bad version')"
 """
@@ -45,3 +46,7 @@ class FrameError(SourceError):
 
 class DriverError(GlhError):
     """A hand driver failed to talk to its hand."""
+
+
+class SimulationError(GlhError):
+    """The physics blew up (NaN / runaway state); names the scene and the simulated time."""

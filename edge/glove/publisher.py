@@ -3,6 +3,7 @@
     glh glove --source synthetic --rig demo --duration 30
     glh glove --source hardware --rig lab1 --mocap-url udp://0.0.0.0:7012 \\
         --tactile-port /dev/ttyUSB0 --calibration glove-7.toml --skeleton hand-15.5cm-left
+    glh glove --source replay --from recordings/ --episode 2 --speed 2 --rig demo
 
 Publishes `glh/<rig>/glove/sample` at --rate (15 Hz), `glh/<rig>/glove/raw/{tactile,mocap}`
 at their native rates, `glh/<rig>/event`, and holds the liveliness token
@@ -98,6 +99,8 @@ def run(cfg: GloveConfig, zargs: argparse.Namespace, stop: threading.Event | Non
                     print(status_line(cfg, stats, source, now - t_start), file=sys.stderr, flush=True)
                 if cfg.max_samples and stats.samples >= cfg.max_samples:
                     break
+                if getattr(source, "exhausted", False):  # replay: the recording has ended
+                    break
                 if cfg.duration_s and now - t_start >= cfg.duration_s:
                     break
         finally:
@@ -144,6 +147,10 @@ def build_parser() -> argparse.ArgumentParser:
     h.add_argument("--tactile-port", default=None, help="tactile board serial port, e.g. /dev/ttyUSB0")
     h.add_argument("--tactile-baud", type=int, default=921600, help="tactile baud rate (default: 921600)")
     h.add_argument("--calibration", default=None, help="per-pad calibration file from `glh calibrate tactile`")
+    r = p.add_argument_group("replay", "re-publish a recording's glove stream (`glh record`)")
+    r.add_argument("--from", dest="replay_from", default=None, metavar="FILE", help="recording: .mcap or directory")
+    r.add_argument("--speed", type=float, default=1.0, help="playback speed, 2 = twice as fast (default: 1)")
+    r.add_argument("--episode", type=int, default=None, metavar="N", help="replay only episode N (default: all)")
     add_zenoh_args(p)
     p.add_argument("-v", "--verbose", action="store_true")
     return p
@@ -154,7 +161,8 @@ def config_from_args(a: argparse.Namespace) -> GloveConfig:
         source=a.source, rig=a.rig, rate_hz=a.rate, duration_s=a.duration, max_samples=a.max_samples, seed=a.seed,
         skeleton=a.skeleton, side=a.side, raw=not a.no_raw, objects=a.objects, realtime=not a.fast,
         mocap_url=a.mocap_url, rotation_order=a.rotation_order, tactile_port=a.tactile_port,
-        tactile_baud=a.tactile_baud, calibration=a.calibration)
+        tactile_baud=a.tactile_baud, calibration=a.calibration,
+        replay_from=a.replay_from, speed=a.speed, episode=a.episode)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -24,9 +24,11 @@ from protocol.messages import Message
 #: source name -> "module:Class"
 SOURCES: dict[str, str] = {
     "synthetic": "edge.glove.synthetic:SyntheticSource",
+    "sim": "edge.glove.sim_source:SimSource",  # the glove on the simulated demonstrator (edge/sim)
     "hardware": "edge.glove.hardware:HardwareSource",  # Noitom mocap + tactile board, either may be absent
     "axis": "edge.glove.hardware:HardwareSource",  # the same, mocap only
     "tactile": "edge.glove.hardware:HardwareSource",  # the same, tactile board only
+    "replay": "edge.glove.replay:ReplaySource",  # a recording's glove stream (glh record), --from FILE
 }
 
 
@@ -51,6 +53,10 @@ class GloveConfig:
     tactile_port: str | None = None
     tactile_baud: int = 921600
     calibration: str | None = None
+    # replay
+    replay_from: str | None = None  # --from: recording (.mcap file or directory)
+    speed: float = 1.0  # --speed: playback speed factor
+    episode: int | None = None  # --episode: replay only this episode (index in the recording)
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -71,6 +77,10 @@ class GloveConfig:
             raise ConfigError("--source tactile needs --tactile-port PATH")
         if self.source == "hardware" and not (self.mocap_url or self.tactile_port):
             raise ConfigError("--source hardware needs --mocap-url and/or --tactile-port")
+        if self.source == "replay" and not self.replay_from:
+            raise ConfigError("--source replay needs --from FILE (a recording from `glh record`)")
+        if not 0.01 <= self.speed <= 1000:
+            raise ConfigError(f"--speed {self.speed}: use 0.01..1000")
 
 
 class GloveSource(ABC):

@@ -1,0 +1,262 @@
+"""`glh bench recorder`: sustained zero-loss recording rate over Zenoh on loopback vs the bare mcap writer.
+
+    glh bench recorder
+    glh bench recorder --json recorder.json --rates 20000,40000,60000,80000 --step-s 1.5
+
+Baselines, measured in the same run (median of --repeats): the bare mcap
+writer (`mcap_bare`: add_message of glove-sample payloads, zstd chunks, to a
+file) and the recorder's writer without Zenoh (`writer_header`: header
+check, seq/gap tracking, episodes; `writer_full`: full codec decode, as with
+the .rrd). Then a publisher *process* floods `glh/bench/glove/sample` at each
+rate of the ladder for --step-s seconds (zenoh congestion control DROP, so an
+overloaded recorder shows as loss, detected by the recorder's own seq-gap
+tracking) into the real recorder loop (`recorder.service`, MCAP only). A rate
+passes when every message is in the MCAP and the publisher held ≥ 97 % of the
+rate. Reported: the highest passing rate, and per rate what was received.
+The whole run is bounded (--max-s, 60 s by default).
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import msgpack
+
+from protocol import codec
+from protocol.messages import GloveSample
+from protocol.zenoh_args import zenoh_args
+
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from recorder.service import Progress
+
+RIG = "bench"
+KEY = f"glh/{RIG}/glove/sample"
+READY_KEY = "glh/bench/alive/recorder"
+
+
+def _payloads(n: int) -> list[bytes]:
+    """n glove-sample payloads with seq 0..n-1 (encoded once, seq patched: encoding is not what we measure)."""
+    base = msgpack.unpackb(codec.encode(GloveSample.example(RIG)), raw=False)
+    out = []
+    for i in range(n):
+        base["seq"], base["t_capture_ns"] = i, time.time_ns()
+        out.append(msgpack.packb(base, use_bin_type=True))
+    return out
+
+
+def bench_mcap_bare(payloads: list[bytes], path: Path) -> float:
+    from mcap.writer import CompressionType, Writer
+
+    with open(path, "wb") as f:
+        t0 = time.perf_counter()
+        w = Writer(f, compression=CompressionType.ZSTD)
+        w.start()
+        cid = w.register_channel(KEY, "msgpack", 0)
+        for i, p in enumerate(payloads):
+            w.add_message(cid, i, p, i, i)
+        w.finish()
+        return len(payloads) / (time.perf_counter() - t0)
+
+
+def bench_writer(payloads: list[bytes], path: Path, validate: bool) -> float:
+    from recorder.writer import SessionWriter
+
+    t0 = time.perf_counter()
+    with SessionWriter(path, validate=validate) as w:
+        for i, p in enumerate(payloads):
+            w.write(KEY, p, i)
+    return len(payloads) / (time.perf_counter() - t0)
+
+
+# -- the publisher process ------------------------------------------------------------------
+def publisher_main(endpoint: str) -> int:
+    """Child: connect, wait for the recorder, then for each 'RATE N' line on stdin flood N messages."""
+    import zenoh
+
+    from protocol.zenoh_args import open_session
+
+    with open_session(zenoh_args("peer", connect=[endpoint], no_multicast=True)) as z:
+        pub = z.declare_publisher(KEY, congestion_control=zenoh.CongestionControl.DROP)
+        for _ in range(200):  # bounded: ~10-20 s (get returns at once while no route exists yet)
+            if list(z.liveliness().get(READY_KEY, timeout=0.05)):
+                break
+            time.sleep(0.05)
+        else:
+            print("ERROR recorder not found", flush=True)
+            return 1
+        print("READY", flush=True)
+        seq = 0
+        base = msgpack.unpackb(codec.encode(GloveSample.example(RIG)), raw=False)
+        for line in sys.stdin:
+            if not line.strip():
+                break
+            rate, n = (int(x) for x in line.split())
+            payloads = []
+            for i in range(n):
+                base["seq"] = seq + i
+                payloads.append(msgpack.packb(base, use_bin_type=True))
+            t0 = time.perf_counter()
+            batch = max(1, rate // 1000)  # send in 1 ms batches
+            for i in range(0, n, batch):
+                delay = t0 + i / rate - time.perf_counter()
+                if delay > 0:  # sleep, do not spin: the recorder shares these cores
+                    time.sleep(delay)
+                for p in payloads[i:i + batch]:
+                    pub.put(p)
+            dt = time.perf_counter() - t0
+            seq += n
+            print(f"SENT {n} {dt:.6f}", flush=True)
+    return 0
+
+
+def bench_zenoh(rates: list[int], step_s: float, out_dir: Path, deadline: float) -> list[dict[str, float]]:
+    from protocol.zenoh_args import open_session
+    from recorder.service import Progress, RecordConfig, run
+
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    endpoint = f"tcp/127.0.0.1:{port}"
+    zargs = zenoh_args("peer", listen=[endpoint], no_multicast=True)
+    stop, ready = threading.Event(), threading.Event()
+    cfg = RecordConfig(out_dir=out_dir, rig=RIG, rrd=False, validate="header")
+    result: dict[str, object] = {}
+    progress = Progress()
+
+    def recorder() -> None:
+        try:
+            result["r"] = run(cfg, zargs, stop=stop, status_every_s=0, ready=ready, progress=progress)
+        except Exception as e:  # noqa: BLE001 - reported below
+            result["e"] = e
+
+    th = threading.Thread(target=recorder, daemon=True)
+    th.start()
+    ready.wait(10)
+    rows: list[dict[str, float]] = []
+    # the liveliness token tells the publisher the recorder is subscribed
+    with open_session(zenoh_args("peer", connect=[endpoint], no_multicast=True)) as z:
+        token = z.liveliness().declare_token(READY_KEY)
+        child = subprocess.Popen([sys.executable, "-m", "recorder.bench", "--publisher", endpoint],
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        try:
+            line = child.stdout.readline().strip() if child.stdout else ""
+            if line != "READY":
+                raise RuntimeError(f"bench publisher did not start: {line or 'no output'}")
+            sent_total = 0
+            for rate in rates:
+                if time.monotonic() + step_s * 2 + 3 > deadline:
+                    break
+                n = int(rate * step_s)
+                writer_before = progress.messages
+                child.stdin.write(f"{rate} {n}\n")  # type: ignore[union-attr]
+                child.stdin.flush()  # type: ignore[union-attr]
+                _, sent, dt = child.stdout.readline().split()  # type: ignore[union-attr]
+                sent_total += int(sent)
+                got = _wait_recorded(progress, sent_total, timeout_s=3.0)
+                received = got - writer_before
+                achieved = int(sent) / float(dt)
+                rows.append({"rate_msg_s": rate, "sent": int(sent), "received": received,
+                             "lost": int(sent) - received, "publisher_msg_s": achieved,
+                             "zero_loss": float(received == int(sent) and achieved >= 0.97 * rate)})
+                if received != int(sent):
+                    break
+        finally:
+            if child.stdin:
+                child.stdin.close()
+            child.wait(10)
+            token.undeclare()
+    stop.set()
+    th.join(15)
+    if "e" in result:
+        raise RuntimeError(f"recorder failed: {result['e']}")
+    return rows
+
+
+def _wait_recorded(progress: Progress, target: int, timeout_s: float) -> int:
+    """Wait until the recorder has stored `target` messages, or nothing more arrives for 0.5 s (bounded)."""
+    t_end = time.monotonic() + timeout_s
+    last, t_last = -1, time.monotonic()
+    while time.monotonic() < t_end:
+        n = progress.messages
+        if n >= target:
+            return n
+        if n != last:
+            last, t_last = n, time.monotonic()
+        elif time.monotonic() - t_last > 0.5:  # nothing more for 0.5 s: the rest was lost
+            return n
+        time.sleep(0.01)
+    return progress.messages
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="glh bench recorder", description=(__doc__ or "").split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="examples:\n" + "\n".join(
+                                    l for l in (__doc__ or "").splitlines() if l.startswith("    glh bench")))
+    p.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the figures as flat JSON")
+    p.add_argument("--rates", default="10000,20000,30000,40000,50000,60000,70000,80000,100000",
+                   help="zenoh ladder, msg/s (default: 10k..100k)")
+    p.add_argument("--step-s", type=float, default=1.5, help="seconds per rate (default: 1.5)")
+    p.add_argument("--repeats", type=int, default=3, help="repeats of the in-process baselines (default: 3)")
+    p.add_argument("--n", type=int, default=30000, help="messages per baseline repeat (default: 30000)")
+    p.add_argument("--max-s", type=float, default=60.0, help="bound on the whole run (default: 60)")
+    p.add_argument("--publisher", default=None, help=argparse.SUPPRESS)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.publisher:
+        return publisher_main(args.publisher)
+    deadline = time.monotonic() + args.max_s
+    rates = sorted(int(float(r)) for r in args.rates.split(","))
+    figures: dict[str, float] = {}
+    with tempfile.TemporaryDirectory(prefix="glh-bench-") as tmp:
+        tmpd = Path(tmp)
+        payloads = _payloads(args.n)
+        for name, fn in (("mcap_bare", lambda i: bench_mcap_bare(payloads, tmpd / f"bare{i}.mcap")),
+                         ("writer_header", lambda i: bench_writer(payloads, tmpd / f"h{i}.mcap", False)),
+                         ("writer_full", lambda i: bench_writer(payloads[: max(1, args.n // 10)],
+                                                                tmpd / f"f{i}.mcap", True))):
+            runs = [fn(i) for i in range(args.repeats)]
+            figures[f"recorder.{name}.msg_s"] = round(statistics.median(runs))
+            print(f"  {name:<14} {statistics.median(runs):>10,.0f} msg/s  (median of {len(runs)})", file=sys.stderr)
+        rows = bench_zenoh(rates, args.step_s, tmpd / "zenoh", deadline)
+    passing = [r["rate_msg_s"] for r in rows if r["zero_loss"]]
+    figures["recorder.zenoh.max_zero_loss_msg_s"] = max(passing) if passing else 0
+    for r in rows:
+        figures[f"recorder.zenoh.at_{int(r['rate_msg_s'])}.received_msg_s_ratio"] = round(r["received"] / r["sent"], 4)
+        figures[f"recorder.zenoh.at_{int(r['rate_msg_s'])}.publisher_msg_s"] = round(r["publisher_msg_s"])
+    figures["recorder.target.msg_s"] = 50000
+    figures["recorder.machine.cpu_count"] = os.cpu_count() or 0
+    print(table(figures, rows))
+    if args.json:
+        args.json.write_text(json.dumps(figures, indent=1, sort_keys=True) + "\n")
+    return 0
+
+
+def table(figures: dict[str, float], rows: list[dict[str, float]]) -> str:
+    lines = ["glh bench recorder", f"{'measure':<38}{'value':>14}",
+             *(f"{k:<38}{v:>14,.0f}" for k, v in figures.items() if not k.startswith("recorder.zenoh.at_")),
+             "", f"{'zenoh rate msg/s':>18}{'sent':>10}{'received':>10}{'lost':>8}{'pub msg/s':>12}  zero-loss"]
+    lines += [f"{r['rate_msg_s']:>18,.0f}{r['sent']:>10.0f}{r['received']:>10.0f}{r['lost']:>8.0f}"
+              f"{r['publisher_msg_s']:>12,.0f}  {'yes' if r['zero_loss'] else 'no'}" for r in rows]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,180 @@
+"""SessionWriter -> Recording round trips, third-party reading, bad input, truncation, disk errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from protocol import codec
+from protocol.messages import Event, MESSAGE_TYPES
+from recorder.read import Recording, RecordingError
+from recorder.recover import recover
+from recorder.writer import RECORDER_TOPIC, RecorderError, SessionWriter
+from tests.recorder.conftest import every_message
+
+T0 = 1_700_000_000_000_000_000
+
+
+def _write_session(path: Path, rig: str = "r1", episodes: int = 2, samples: int = 5, **kw) -> list[tuple[str, bytes]]:
+    sent: list[tuple[str, bytes]] = []
+    seq: dict[str, int] = {}
+    t = T0
+    with SessionWriter(path, {"rig": rig, "hand_profile": "inspire-left"}, attachments={"cal.toml": b"a=1"}, **kw) as w:
+        def put(m):
+            nonlocal t
+            key = codec.key_for(m)
+            m.seq = seq.get(key, 0)
+            seq[key] = m.seq + 1
+            p = codec.encode(m)
+            w.write(key, p, m.t_capture_ns + 500)
+            sent.append((key, p))
+
+        for e in range(episodes):
+            put(Event(rig, 0, t, "start", e, {"object": f"obj{e}"}))
+            for i in range(samples):
+                t += 66_000_000
+                for m in every_message(rig, t):
+                    put(m)
+            t += 1_000
+            put(Event(rig, 0, t, "stop", e, {"success": "true"}))
+            t += 500_000_000
+    return sent
+
+
+def test_round_trip_every_message_type(tmp_path: Path) -> None:
+    path = tmp_path / "s.mcap"
+    sent = _write_session(path)
+    rec = Recording(path)
+    got = [(k, m) for k, _t, m in rec.messages()]
+    assert [k for k, _ in got] == [k for k, _ in sent]
+    for (k, p), (_k, m) in zip(sent, got):
+        assert m == codec.decode(p, k)
+    assert {type(m) for _k, m in got} == set(MESSAGE_TYPES)
+    assert rec.metadata["hand_profile"] == "inspire-left"
+
+
+def test_episodes_index_and_arrays(tmp_path: Path) -> None:
+    path = tmp_path / "s.mcap"
+    _write_session(path, episodes=2, samples=5)
+    rec = Recording(path)
+    eps = rec.episodes()
+    assert [(e.number, e.labels["object"], e.labels["success"]) for e in eps] == [(0, "obj0", "true"), (1, "obj1", "true")]
+    assert eps[0].counts["glh/r1/glove/sample"] == 5
+    a = rec.load_episode(1)
+    assert a.glove.shape == (5, 25, 4) and a.glove.dtype == np.float32
+    assert a.pad_valid.shape == (5, 25) and not a.pad_valid[:, 3].any()
+    assert a.kinematics_valid.all()
+    np.testing.assert_allclose(a.glove[0, :, 1], np.linspace(0, 1, 25), rtol=1e-6)  # θ
+    assert a.target_angle_rad.shape == (5, 2, 25) and not np.isnan(a.target_angle_rad).any()
+    assert a.command_setpoint.shape == (5, 2) and a.actuator_names == ("thumb", "index")
+    assert [e.kind for e in a.events][0] == "start" and a.events[-1].kind == "stop"
+    assert rec.load_episode(0, rig="r1").info.number == 0
+    with pytest.raises(RecordingError, match="episode 7"):
+        rec.load_episode(7)
+
+
+def test_third_party_reader_sees_channels_schemas_metadata(tmp_path: Path) -> None:
+    path = tmp_path / "s.mcap"
+    sent = _write_session(path)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        topics = {c.topic for c in summary.channels.values()}
+        assert {k for k, _ in sent} | {RECORDER_TOPIC} == topics
+        assert all(c.message_encoding == "msgpack" for c in summary.channels.values())
+        assert {s.encoding for s in summary.schemas.values()} == {"jsonschema"}
+        assert {s.name for s in summary.schemas.values()} == {t.SCHEMA for t in MESSAGE_TYPES}
+        json.loads(next(iter(summary.schemas.values())).data)
+        assert any(c.compression == "zstd" for c in summary.chunk_indexes)
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert json.loads(meta["glh.episodes"]["episodes"])[0]["labels"]["object"] == "obj0"
+        assert [a.name for a in reader.iter_attachments()] == ["cal.toml"]
+        msgs = list(reader.iter_messages())
+        assert len(msgs) == len(sent)
+        first = next(m for _s, c, m in msgs if c.topic == "glh/r1/glove/sample")
+        assert first.log_time - first.publish_time == 500  # publish_time = t_capture_ns
+
+
+def test_undecodable_payload_is_stored_raw_and_flagged(tmp_path: Path) -> None:
+    path = tmp_path / "bad.mcap"
+    good = codec.encode(every_message("r1", T0)[0])
+    bad_range = good.replace(b"hand-15.5cm-left", b"hand-15.5cm-lefX")  # still decodes: sanity
+    nan = bytearray(good)
+    with SessionWriter(path, validate=True) as w:
+        w.write("glh/r1/glove/sample", good, T0)
+        w.write("glh/r1/glove/sample", b"\xc1 not msgpack", T0 + 1)
+        w.write("glh/r1/target", good, T0 + 2)  # a GloveSample on the target key
+        w.write("glh/r1/glove/raw/imu", b"\x93\x01\x02\x03", T0 + 3)  # unknown key: stored, not an error
+    assert w.stats.flagged == 2 and w.stats.messages == 4
+    rec = Recording(path)
+    raw = [(k, p) for k, _l, _p, p in rec.raw_messages()]
+    assert ("glh/r1/glove/sample", b"\xc1 not msgpack") in raw and ("glh/r1/target", good) in raw
+    errors = [m for _k, _t, m in rec.messages(RECORDER_TOPIC) if m.kind == "error"]
+    assert [(e.labels["key"], e.labels["sequence"]) for e in errors] == [("glh/r1/glove/sample", "1"),
+                                                                        ("glh/r1/target", "0")]
+    assert "not msgpack" in errors[0].labels["reason"]
+    assert len(list(rec.messages("glh/r1/**"))) == 1 and rec.skipped == 3  # + the unknown key
+    assert bad_range and nan
+
+
+def test_gap_and_restart_events(tmp_path: Path) -> None:
+    path = tmp_path / "gap.mcap"
+    m = every_message("r1", T0)[0]
+    with SessionWriter(path) as w:
+        for seq in (0, 1, 2, 5, 6, 0):
+            m.seq = seq
+            w.write("glh/r1/glove/sample", codec.encode(m), T0 + seq)
+    assert (w.stats.gaps, w.stats.missing) == (1, 2)
+    evs = [m for _k, _t, m in Recording(path).messages(RECORDER_TOPIC)]
+    assert [(e.kind, e.labels.get("missing")) for e in evs] == [("gap", "2"), ("info", None)]
+
+
+def test_truncated_file_gives_prefix_and_recovers(tmp_path: Path) -> None:
+    path = tmp_path / "t.mcap"
+    sent = _write_session(path, episodes=3, samples=20, flush_every_s=0.0 + 0.01, chunk_size=4096)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    got = list(Recording(cut).messages())
+    assert 0 < len(got) < len(sent)
+    assert [k for k, _t, _m in got] == [k for k, _p in sent[: len(got)]]  # the prefix, in order
+    r = recover(cut)
+    assert r.output.name == "cut.recovered.mcap" and r.messages == len(got) and not r.was_complete
+    rec = Recording(r.output)
+    assert len(list(rec.messages())) == len(got)
+    assert len(rec.episodes()) >= 1
+    assert Recording(tmp_path).files[-1].path.name == "t.mcap"  # a directory prefers X.recovered over X
+
+
+def test_foreign_and_missing_files_give_clear_errors(tmp_path: Path) -> None:
+    foreign = tmp_path / "x.mcap"
+    foreign.write_bytes(b"PK\x03\x04 this is a zip")
+    with pytest.raises(RecordingError, match="not an MCAP"):
+        Recording(foreign)
+    with pytest.raises(RecordingError, match="no such file"):
+        Recording(tmp_path / "nope.mcap")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(RecordingError, match="no .mcap files"):
+        Recording(empty)
+    only_magic = tmp_path / "m.mcap"
+    only_magic.write_bytes(b"\x89MCAP0\r\n\x01\xff\xff")
+    assert list(Recording(only_magic).messages()) == []
+
+
+def test_disk_full_and_unwritable_directory(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(RecorderError, match="cannot create"):
+        SessionWriter(blocker / "s.mcap")
+    if not Path("/dev/full").exists():
+        pytest.skip("no /dev/full")
+    with pytest.raises(RecorderError, match="No space left|recover"):
+        w = SessionWriter("/dev/full")
+        for i in range(10):
+            w.write("glh/r1/glove/sample", codec.encode(every_message("r1", T0)[0]), T0 + i)
+        w.close()
