@@ -1,0 +1,91 @@
+"""`glh sim`: the MuJoCo test bench from the command line.
+
+    glh sim demos --objects seen --grasps 30 --demonstrators hand-15.5cm-left,hand-18.5cm-right --out demos/
+    glh sim hold --objects seen --grasps 20
+    glh sim scene --object bottleS --skeleton hand-15.5cm-left --profile inspire-right > scene.xml
+    python -m edge.sim.materials
+
+`demos` records scripted demonstrations (MCAP, one file per demonstrator);
+`hold` prints how often the scripted demonstrator holds each object through
+the lift; `scene` prints the generated MJCF (open it in MuJoCo's viewer).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from edge.sim.demos import hold_table, record, run_all, specs
+from edge.sim.scene import build_mjcf
+from edge.sim.world import Randomization
+from protocol import objects as catalogue
+from protocol.errors import GlhError
+
+
+def _objects(spec: str) -> list[str]:
+    try:
+        return [o.name for o in catalogue.select(spec)]
+    except ValueError as e:
+        raise SystemExit(f"glh sim: --objects: {e}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="glh sim", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="examples:\n" + "\n".join(l for l in __doc__.splitlines() if l.startswith("    ")))
+    sub = p.add_subparsers(dest="cmd", required=True)
+    for name, helptext in (("demos", "record demonstrations through the recorder's writer"),
+                           ("hold", "hold rate of the scripted demonstrator per object")):
+        s = sub.add_parser(name, help=helptext)
+        s.add_argument("--objects", default="seen", help="seen | unseen | all | name,name (default: seen)")
+        s.add_argument("--grasps", type=int, default=30 if name == "demos" else 10, help="attempts per object")
+        s.add_argument("--demonstrators", default="hand-15.5cm-left,hand-18.5cm-right",
+                       help="comma list of skeleton templates or TOML paths (default: %(default)s)")
+        s.add_argument("--seed", type=int, default=0)
+        s.add_argument("--jobs", type=int, default=2, help="worker processes (default: 2)")
+        s.add_argument("--randomize", action="store_true",
+                       help="paper §V-E settings: 3 invalid pads, approach angle, initial posture, placement")
+        s.add_argument("--no-progress", action="store_true")
+        if name == "demos":
+            s.add_argument("--out", required=True, type=Path, help="output folder (one MCAP per demonstrator)")
+            s.add_argument("--no-raw", action="store_true", help="do not record raw tactile frames")
+        else:
+            s.add_argument("--json", type=Path, help="also write the figures as flat JSON")
+    s = sub.add_parser("scene", help="print the generated MJCF")
+    s.add_argument("--object", default="bottleS")
+    s.add_argument("--skeleton", default="hand-18.5cm-right")
+    s.add_argument("--profile", default="human", help="human | a hand profile name (inspire-right, sim, ...)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = build_parser().parse_args(argv)
+    try:
+        if a.cmd == "scene":
+            print(build_mjcf(a.skeleton, a.object, a.profile))
+            return 0
+        if a.grasps < 1:
+            raise SystemExit("glh sim: --grasps must be at least 1")
+        rnd = Randomization.paper() if a.randomize else Randomization()
+        todo = specs(_objects(a.objects), [d.strip() for d in a.demonstrators.split(",") if d.strip()], a.grasps,
+                     a.seed, raw=a.cmd == "demos" and not a.no_raw, rnd=rnd)
+        from edge.sim.scene import check_skeleton  # validate every demonstrator before spending time
+        from edge.glove.skeleton import load_skeleton
+        for d in {s.skeleton for s in todo}:
+            check_skeleton(load_skeleton(d))
+        if a.cmd == "demos":
+            counts = record(todo, a.out, a.jobs, not a.no_progress)
+            print(f"glh sim demos: {counts.get('episodes', 0)} episodes ({counts.get('held', 0)} held, "
+                  f"{counts.get('failed', 0)} failed) in {a.out}")
+            return 0
+        results = list(run_all(todo, a.jobs, not a.no_progress))
+        table, figures = hold_table(results)
+        print(table)
+        if a.json:
+            a.json.write_text(json.dumps(figures, indent=1))
+        return 0
+    except GlhError as e:
+        print(f"glh sim: {e}", file=sys.stderr)
+        return 2

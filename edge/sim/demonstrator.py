@@ -1,0 +1,168 @@
+"""The scripted demonstrator ("Human Operation"): it knows the object and grasps it like a person.
+
+    glh sim hold --objects seen --grasps 5          # how often it holds each object through the lift
+
+One 10 s episode (paper §IV: 5 s to a stable grasp, 5 s lift and hold), in
+the phases of the paper and of edge.glove.synthetic:
+
+    preparing 0-1 s    hand relaxed (or at the randomised initial posture), 6 cm back from the grasp pose
+    expanding 1-1.8    fingers open, thumb swings into opposition, the arm moves in
+    closing   1.8-3    every finger closes toward a fist on a minimum-jerk profile, stopping at contact
+    clutching 3-4.2    each finger's closure is servoed (integral control) to its share of the grip force
+    holding   4.2-5    steady
+    lift      5-10     the arm lifts the hand 10 cm in 1.5 s (minimum jerk), then holds
+
+The grip force is what the object needs, not more: total finger normal force
+F = 3·m·g/μ + 2 N (a safety factor of 3 on the friction the object's material
+gives; clipped to 3..14 N), split index 30 %, middle 30 %, ring 22 %, pinky
+18 %, and the thumb opposes with 0.6·F. Attempts vary like a person's:
+closing speed ±10 %, final posture ±5 %, force ±10 %, wrist ±0.05 rad.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from edge.sim.world import LIFT_M, RETRACT_M, SimWorld
+from protocol.topology import FINGERS, HAND_JOINTS, NODE_INDEX
+
+EPISODE_S = 10.0
+PHASES: tuple[tuple[str, float], ...] = (
+    ("preparing", 0.0), ("expanding", 1.0), ("closing", 1.8), ("clutching", 3.0), ("holding", 4.2), ("lift", 5.0),
+)
+LIFT_START_S, LIFT_DURATION_S = 5.0, 1.5
+CONTROL_HZ = 200.0
+G = 9.81
+FINGERS5 = ("Thumb", "Index", "Middle", "Ring", "Pinky")
+FORCE_SHARE = {"Index": 0.30, "Middle": 0.30, "Ring": 0.22, "Pinky": 0.18}
+THUMB_SHARE = 0.35
+INTEGRAL_GAIN = 0.08  # closure per N per s
+FORCE_FILTER_S = 0.02
+#: (open, fist) joint angles per joint kind and grasp mode; thumb abduction is held once opposed
+FIST = {
+    "side": {"InHand": 0.25, "1": 1.5, "2": 1.75, "3": 1.3, "HandThumb1": 1.45, "HandThumb2": 1.2, "HandThumb3": 1.3},
+    "top-down": {"InHand": 0.2, "1": 1.5, "2": 1.7, "3": 1.25, "HandThumb1": 1.45, "HandThumb2": 1.2,
+                 "HandThumb3": 1.3},
+}
+OPEN = {"InHand": 0.0, "1": 0.0, "2": 0.05, "3": 0.05, "HandThumb2": 0.05, "HandThumb3": 0.05}
+RELAXED = {"InHand": 0.05, "1": 0.25, "2": 0.3, "3": 0.2, "HandThumb1": 0.3, "HandThumb2": 0.2, "HandThumb3": 0.2}
+
+
+def minimum_jerk(x: float) -> float:
+    """0 -> 1 on [0, 1] with zero velocity and acceleration at both ends."""
+    x = min(max(x, 0.0), 1.0)
+    return x * x * x * (10.0 - 15.0 * x + 6.0 * x * x)
+
+
+def phase_at(t_s: float) -> str:
+    return next(name for name, start in reversed(PHASES) if t_s >= start)
+
+
+def _kind(joint: str) -> str:
+    if joint.startswith("HandThumb"):
+        return joint
+    if joint.startswith("InHand"):
+        return "InHand"
+    return joint[-1]
+
+
+def _finger(joint: str) -> str:
+    for f in FINGERS5:
+        if f in joint:
+            return f
+    return "Hand"
+
+
+@dataclass
+class Variation:
+    speed: float = 1.0
+    posture: float = 1.0
+    force: float = 1.0
+    wrist_rad: float = 0.05
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator) -> Variation:
+        return cls(float(rng.uniform(0.9, 1.1)), float(rng.uniform(0.95, 1.05)), float(rng.uniform(0.9, 1.1)),
+                   float(rng.uniform(0.0, 0.1)))
+
+
+class ScriptedDemonstrator:
+    """Drives a SimWorld with the `human` actuation; call `control(t)` at CONTROL_HZ."""
+
+    def __init__(self, world: SimWorld, variation: Variation | None = None):
+        if world.actuation.name != "human":
+            raise ValueError("the scripted demonstrator drives the demonstrator's own hand (actuation 'human')")
+        self.world = world
+        self.v = variation or Variation()
+        obj = world.obj
+        mode = obj.grasp_mode
+        mu = float(world.model.geom_friction[self._object_geom()][0])
+        self.finger_force_n = float(np.clip(3.0 * obj.mass_kg * G / mu + 2.0, 3.0, 14.0)) * self.v.force
+        self.target_n = {f: self.finger_force_n * s for f, s in FORCE_SHARE.items()}
+        self.target_n["Thumb"] = self.finger_force_n * THUMB_SHARE
+        n = len(HAND_JOINTS)
+        self.q_fist = np.array([FIST[mode].get(_kind(j), 0.0) for j in HAND_JOINTS]) * self.v.posture
+        if mode == "top-down":  # keep the opposed thumb clear of the table
+            thumb_len = sum(world.geometry.r(f"Thumb{k}") for k in (1, 2, 3))
+            palm_height = world.grasp_pos[2] - world.grasp_rot[2, 2] * 0.0  # palm over the table, at the grasp pose
+            reach = max(palm_height - 0.02, 0.02)
+            i1 = HAND_JOINTS.index("HandThumb1")
+            self.q_fist[i1] = min(self.q_fist[i1], float(np.arcsin(min(reach / thumb_len, 1.0))))
+        self.q_open = np.array([OPEN.get(_kind(j), 0.0) for j in HAND_JOINTS])
+        self.q_open[HAND_JOINTS.index("HandThumb1")] = self.q_fist[HAND_JOINTS.index("HandThumb1")]
+        self.q_relaxed = np.array([RELAXED.get(_kind(j), 0.0) for j in HAND_JOINTS])
+        self.q_start = world.joint_angles()[0] if world.placement.initial_flexion_rad.any() else self.q_relaxed
+        self.fingers = [np.array([i for i, j in enumerate(HAND_JOINTS) if _finger(j) == f
+                                  and j != "HandThumb1"]) for f in FINGERS5]
+        # the phalanx pads only: metacarpal pads carry the palm's reaction, not the finger's squeeze
+        self._finger_pads = [np.array([NODE_INDEX[n] for n in FINGERS[f.lower()] if not n.startswith("InHand")])
+                             for f in FINGERS5]
+        self.alpha = np.zeros(5)  # closure per finger, 0 open .. 1 fist
+        self.contact = np.zeros(5, bool)
+        self.force_filtered = np.zeros(5)
+        self._t_prev: float | None = None
+        self.q_target = np.zeros(n)
+
+    def _object_geom(self) -> int:
+        import mujoco
+        return mujoco.mj_name2id(self.world.model, mujoco.mjtObj.mjOBJ_GEOM, "object")
+
+    def finger_forces(self) -> np.ndarray:
+        """(5,) summed phalanx-pad force per finger (thumb Thumb1-3; fingers <F>1-3)."""
+        h = self.world.pad_forces_n(object_only=True)  # the person feels the object, not the table
+        return np.array([h[idx].sum() for idx in self._finger_pads])
+
+    def control(self, t: float) -> None:
+        """Set the arm pose and the 20 joint targets for episode time t (s)."""
+        w = self.world
+        dt = 0.0 if self._t_prev is None else t - self._t_prev
+        self._t_prev = t
+        # the arm: approach during expanding, lift at 5 s
+        approach = minimum_jerk((t - 1.0) / 0.8)
+        lift = minimum_jerk((t - LIFT_START_S) / LIFT_DURATION_S)
+        w.set_mount(RETRACT_M * (1.0 - approach), LIFT_M * lift)
+        k = 1.0 - np.exp(-dt / FORCE_FILTER_S) if dt > 0 else 1.0
+        self.force_filtered += k * (self.finger_forces() - self.force_filtered)
+        if t < 1.0:
+            q = self.q_start
+        elif t < 1.8:
+            q = self.q_start + (self.q_open - self.q_start) * minimum_jerk((t - 1.0) / 0.8)
+        else:
+            sched = minimum_jerk((t - 1.8) / (1.2 / self.v.speed))
+            for i, f in enumerate(FINGERS5):
+                if not self.contact[i]:
+                    self.alpha[i] = sched
+                    self.contact[i] = self.force_filtered[i] > 0.3 and t > 2.0
+                else:
+                    err = self.target_n[f] - self.force_filtered[i]
+                    self.alpha[i] = float(np.clip(self.alpha[i] + INTEGRAL_GAIN * err * dt, 0.0, 1.0))
+            q = self.q_open.copy()
+            for i, idx in enumerate(self.fingers):
+                q[idx] = self.q_open[idx] + self.alpha[i] * (self.q_fist[idx] - self.q_open[idx])
+        q = q.copy()
+        q[0] = self.v.wrist_rad
+        self.q_target = q
+        w.set_joint_targets(q)
+

@@ -1,0 +1,264 @@
+"""The simulated world: one hand, one object, a table; sensors read as the glove reads them.
+
+    python -c "from edge.sim.world import SimWorld; w = SimWorld('hand-18.5cm-right', 'bottleS'); w.step(400); print(w.pad_forces_n().round(2))"
+
+`SimWorld` owns a MuJoCo model built by edge.sim.scene. It places the object
+and the hand for the object's grasp mode (paper §V-A: the hand is guided to
+the grasping pose; side grasps palm-on, thumb up; top-down palm down), applies
+the randomised settings of paper §V-E (`Randomization`), moves the mount
+(approach, lift) and turns the physics state into the glove's view: per node
+bone length r, joint angle θ, angular velocity θ̇ and pad force h, and the
+pad-valid mask (3 pads turned off when asked). A NaN or exploding state raises
+`SimulationError` naming the object and the time; callers mark the episode
+failed instead of recording it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from edge.glove.skeleton import Skeleton, load_skeleton
+from edge.sim.actuation import Actuation, actuation
+from edge.sim.scene import (FINGER_R, HandGeometry, build_mjcf, hand_rotation, mat_to_quat, object_half_height,
+                            rot, PALM_HALF_Z, THUMB_BASE)
+from protocol import objects as catalogue
+from protocol.errors import SimulationError
+from protocol.messages import FORCE_MAX_N, GloveSample
+from protocol.topology import HAND_JOINTS, NODE_JOINT_INDEX, NODE_NAMES, NUM_NODES
+
+APPROACH_GAP_M = 0.004  # palm-to-object gap at the grasp pose
+RETRACT_M = 0.06  # how far back the hand waits before the approach
+LIFT_M = 0.10  # the lift of paper §IV ("to a specified height")
+PAD_FORCE_CLIP_N = 25.0  # the glove's pads saturate (~20 N, paper §III-A); the wire allows 30
+
+
+@dataclass(frozen=True)
+class Randomization:
+    """The randomised settings of paper §V-E; all off is the paper's baseline setup."""
+
+    invalid_pads: int = 0  # pads turned off per attempt (paper: 3)
+    approach: bool = False  # side: pitch -0.2..+0.3 rad; top-down: pitch -0.2..+0.4, roll ±0.5
+    initial_posture: bool = False  # every finger starts flexed 70-85°
+    placement: bool = False  # the object is placed anywhere in the reachable region
+
+    @classmethod
+    def paper(cls) -> Randomization:
+        return cls(3, True, True, True)
+
+
+@dataclass
+class Placement:
+    """What reset() drew: the hand's grasp pose and the object's offset."""
+
+    object_xy_m: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    pitch_rad: float = 0.0
+    roll_rad: float = 0.0
+    initial_flexion_rad: np.ndarray = field(default_factory=lambda: np.zeros(5))  # (5,) per finger
+    pad_valid: np.ndarray = field(default_factory=lambda: np.ones(NUM_NODES, bool))  # (25,)
+
+
+class SimWorld:
+    """One scene; `reset(rng, randomization)` before each episode, then `step()` and read sensors."""
+
+    def __init__(self, skeleton: str | Skeleton, object_name: str, profile: str | Actuation = "human"):
+        self.skeleton = load_skeleton(skeleton) if isinstance(skeleton, str) else skeleton
+        self.actuation = actuation(profile) if isinstance(profile, str) else profile
+        self.obj = catalogue.OBJECTS.get(object_name)  # build_mjcf raises for an unknown name
+        self.xml = build_mjcf(self.skeleton, object_name, self.actuation)
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self.geometry = HandGeometry(self.skeleton)
+        self._pad_of_geom = np.full(m.ngeom, NUM_NODES, dtype=np.int64)  # NUM_NODES = "not a pad"
+        for i, node in enumerate(NODE_NAMES):
+            self._pad_of_geom[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"pad:{node}")] = i
+        self._qadr = np.array([m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)] for j in HAND_JOINTS])
+        self._vadr = np.array([m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j)] for j in HAND_JOINTS])
+        self._act = {a.name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"act:{a.name}")
+                     for a in self.actuation.actuators}
+        self._act_ids = np.array(list(self._act.values()))
+        self._lead_q = np.array([self._qadr[HAND_JOINTS.index(a.joints[0])] for a in self.actuation.actuators])
+        self._obj_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "object")
+        self._obj_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "object")
+        self._obj_q = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object")]
+        self._palm = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "palm")
+        self._torque_max0 = m.actuator_forcerange[self._act_ids, 1].copy()
+        self.placement = Placement()
+        self.grasp_pos = np.zeros(3)
+        self.grasp_rot = np.eye(3)
+        self.retract_m = 0.0
+        self.lift_m = 0.0
+
+    # ---- set-up ---------------------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        return float(self.model.opt.timestep)
+
+    @property
+    def time_s(self) -> float:
+        return float(self.data.time)
+
+    def object_center_in_hand(self) -> np.ndarray:
+        """(3,) where the object's centre sits in the hand frame at the grasp pose."""
+        s, o = self.geometry.scale, self.obj
+        r = o.diameter_m / 2
+        # clear of the opposed thumb (its base at y = THUMB_BASE[1]), never beyond the middle of the palm
+        y = max(0.062 * s, (THUMB_BASE[1] + FINGER_R["Thumb"]) * s + 0.007 + r)
+        return self.geometry.pos((0.006 * s, y, PALM_HALF_Z + APPROACH_GAP_M + r))
+
+    def reset(self, rng: np.random.Generator | None = None, rnd: Randomization = Randomization(),
+              retract_m: float = RETRACT_M) -> Placement:
+        """Object upright on the table, the hand at its (randomised) pose, retracted; returns what was drawn."""
+        rng = rng or np.random.default_rng(0)
+        m, d, o = self.model, self.data, self.obj
+        mujoco.mj_resetData(m, d)
+        pl = Placement()
+        if rnd.placement:
+            pl.object_xy_m = rng.uniform(-0.012, 0.012, 2) if o.grasp_mode == "top-down" \
+                else np.array([rng.uniform(-0.008, 0.015), rng.uniform(-0.01, 0.01)])
+        if rnd.approach:
+            pl.pitch_rad = float(rng.uniform(-0.2, 0.3 if o.grasp_mode == "side" else 0.4))
+            pl.roll_rad = float(rng.uniform(-0.5, 0.5)) if o.grasp_mode == "top-down" else 0.0
+        if rnd.initial_posture:
+            pl.initial_flexion_rad = np.radians(rng.uniform(70.0, 85.0, 5))
+        if rnd.invalid_pads:
+            pl.pad_valid[rng.choice(NUM_NODES, rnd.invalid_pads, replace=False)] = False
+        self.placement = pl
+        half = object_half_height(o)
+        d.qpos[self._obj_q:self._obj_q + 3] = (pl.object_xy_m[0], pl.object_xy_m[1], half)
+        d.qpos[self._obj_q + 3:self._obj_q + 7] = (1.0, 0.0, 0.0, 0.0)
+        # the grasp pose: the object's centre (side: at a comfortable height) in the hand's grasp spot
+        r_hand = hand_rotation(o.grasp_mode, self.skeleton.side)
+        if o.grasp_mode == "side":
+            r_hand = rot(r_hand[:, 1], pl.pitch_rad) @ r_hand  # pitch about the finger axis
+            grasp_height = min(half, 0.07) if o.shape != "spheroidal" else half
+        else:
+            r_hand = rot(r_hand[:, 2], pl.roll_rad) @ rot(r_hand[:, 0], pl.pitch_rad) @ r_hand
+            grasp_height = 2 * half - (o.diameter_m / 2)  # sphere-like top centred in the hand
+            grasp_height = max(grasp_height, half)
+        center_world = np.array([0.0, 0.0, grasp_height])  # the nominal spot: placement moves the object only
+        self.grasp_rot = r_hand
+        self.grasp_pos = center_world - r_hand @ self.object_center_in_hand()
+        self.set_mount(retract_m, 0.0)
+        d.mocap_pos[0], d.mocap_quat[0] = self._mount_pose()
+        mujoco.mj_forward(m, d)
+        if rnd.initial_posture:
+            self.set_posture(self.posture_from_flexion(pl.initial_flexion_rad))
+        return pl
+
+    def posture_from_flexion(self, per_finger_rad: np.ndarray) -> np.ndarray:
+        """(20,) joint angles with each finger's total flexion (5,) spread over its joints."""
+        q = np.zeros(len(HAND_JOINTS))
+        for k, f in enumerate(("Thumb", "Index", "Middle", "Ring", "Pinky")):
+            total = float(per_finger_rad[k])
+            if f == "Thumb":
+                q[HAND_JOINTS.index("HandThumb1")] = 0.3
+                q[HAND_JOINTS.index("HandThumb2")] = total * 0.45
+                q[HAND_JOINTS.index("HandThumb3")] = total * 0.55
+            else:
+                for j, share in ((1, 0.4), (2, 0.4), (3, 0.2)):
+                    q[HAND_JOINTS.index(f"Hand{f}{j}")] = total * share
+        return q
+
+    def set_posture(self, q20: np.ndarray) -> None:
+        """Teleport the hand joints (20,) and point every servo at them (initial postures)."""
+        self.data.qpos[self._qadr] = q20
+        self.data.qvel[self._vadr] = 0.0
+        self.data.ctrl[self._act_ids] = q20[[HAND_JOINTS.index(a.joints[0]) for a in self.actuation.actuators]]
+        mujoco.mj_forward(self.model, self.data)
+
+    # ---- commands -------------------------------------------------------------------
+    def _mount_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        pos = self.grasp_pos - self.grasp_rot[:, 2] * self.retract_m + np.array([0.0, 0.0, self.lift_m])
+        return pos, mat_to_quat(self.grasp_rot)
+
+    def set_mount(self, retract_m: float, lift_m: float) -> None:
+        """Move the arm: `retract_m` back along the palm normal from the grasp pose, `lift_m` up."""
+        self.retract_m, self.lift_m = float(retract_m), float(lift_m)
+        self.data.mocap_pos[0], self.data.mocap_quat[0] = self._mount_pose()
+
+    def set_joint_targets(self, q_target: np.ndarray) -> None:
+        """(A,) lead-joint targets in radians, one per simulated actuator (clipped to range)."""
+        lo, hi = self.model.actuator_ctrlrange[self._act_ids].T
+        self.data.ctrl[self._act_ids] = np.clip(q_target, lo, hi)
+
+    def set_command(self, setpoint: np.ndarray, force_limit_n: np.ndarray | None = None) -> None:
+        """(C,) set-points in the profile's units, (C,) force limits (N): the hand driver's view."""
+        self.set_joint_targets(self.actuation.setpoint_to_rad(setpoint))
+        if force_limit_n is not None:
+            idx = self.actuation.command_index()
+            levers = np.array([a.lever_m for a in self.actuation.actuators])
+            limit = np.minimum(np.asarray(force_limit_n, np.float64)[idx] * levers, self._torque_max0)
+            self.model.actuator_forcerange[self._act_ids, 0] = -limit
+            self.model.actuator_forcerange[self._act_ids, 1] = limit
+
+    def step(self, n: int = 1) -> None:
+        """Advance n physics steps; SimulationError on NaN or a runaway state."""
+        m, d = self.model, self.data
+        bad = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
+        before = sum(d.warning[w].number for w in bad)
+        for _ in range(n):
+            mujoco.mj_step(m, d)
+        if sum(d.warning[w].number for w in bad) > before or not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()) or np.abs(d.qvel).max() > 1e3:
+            raise SimulationError(f"scene {self.obj.name} / {self.skeleton.id} / "
+                                  f"{self.actuation.name}: physics blew up at t={d.time:.3f} s (NaN or runaway state)")
+
+    # ---- sensors --------------------------------------------------------------------
+    def pad_forces_n(self, object_only: bool = False) -> np.ndarray:
+        """(25,) normal contact force per pad (N), unclipped: sum over the pad geom's contacts
+        (with anything, as the glove feels it; `object_only`: contacts with the object alone)."""
+        d = self.data
+        n = d.ncon
+        out = np.zeros(NUM_NODES + 1)
+        if n:
+            c = d.contact
+            adr = c.efc_address[:n]
+            ok = adr >= 0
+            if object_only:
+                ok &= (c.geom1[:n] == self._obj_geom) | (c.geom2[:n] == self._obj_geom)
+            f = d.efc_force[adr[ok]]  # the first row of a contact is its normal force
+            g1, g2 = c.geom1[:n][ok], c.geom2[:n][ok]
+            np.add.at(out, self._pad_of_geom[g1], f)
+            np.add.at(out, self._pad_of_geom[g2], f)
+        return np.maximum(out[:NUM_NODES], 0.0)
+
+    def joint_angles(self) -> tuple[np.ndarray, np.ndarray]:
+        """((20,) θ rad, (20,) θ̇ rad/s) of HAND_JOINTS."""
+        return self.data.qpos[self._qadr].copy(), self.data.qvel[self._vadr].copy()
+
+    def lead_angles(self) -> np.ndarray:
+        """(A,) lead-joint angle of each simulated actuator."""
+        return self.data.qpos[self._lead_q].copy()
+
+    def actuator_torque(self) -> np.ndarray:
+        return self.data.actuator_force[self._act_ids].copy()
+
+    def object_pos(self) -> np.ndarray:
+        return self.data.xpos[self._obj_body].copy()
+
+    def object_in_palm(self) -> np.ndarray:
+        """(3,) object centre in the palm frame (drop detection)."""
+        d = self.data
+        return d.xmat[self._palm].reshape(3, 3).T @ (d.xpos[self._obj_body] - d.xpos[self._palm])
+
+    def glove_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(θ (25,), θ̇ (25,), h (25,), pad_valid (25,)): what the glove on this hand reads."""
+        q, qd = self.joint_angles()
+        h = np.minimum(self.pad_forces_n(), PAD_FORCE_CLIP_N)
+        valid = self.placement.pad_valid
+        h = np.where(valid, h, 0.0)
+        theta = np.clip(q[NODE_JOINT_INDEX], -math.pi, math.pi)
+        theta_dot = np.clip(qd[NODE_JOINT_INDEX], -100.0, 100.0)
+        return (theta.astype(np.float32), theta_dot.astype(np.float32), h.astype(np.float32), valid.copy())
+
+    def glove_sample(self, rig: str, t_capture_ns: int, seq: int = 0) -> GloveSample:
+        theta, theta_dot, h, valid = self.glove_state()
+        return GloveSample(rig, seq, t_capture_ns, self.skeleton.side, self.skeleton.id,
+                           self.skeleton.bone_length_m, theta, theta_dot, np.minimum(h, FORCE_MAX_N), valid)
+
+
+__all__ = ["SimWorld", "SimulationError", "Randomization", "Placement", "LIFT_M", "RETRACT_M", "FINGER_R"]
