@@ -15,6 +15,7 @@ import sys
 #: benchmark -> ("module:function", what it measures)
 BENCHES: dict[str, tuple[str, str]] = {
     "recorder": ("recorder.bench:main", "sustained zero-loss recording rate over Zenoh vs the bare mcap writer"),
+    "inference": ("inference.bench:main", "P-Time at batch 1 and batched throughput, tk-stgn vs act"),
     "sim": ("edge.sim.bench:main", "simulator real-time factor, full episodes vs bare physics"),
 }
 

@@ -1,0 +1,156 @@
+"""Checkpoints: weights + model config + normalisation statistics + provenance, in one file.
+
+    python -c "from inference.checkpoint import load_model; m, ck = load_model('tk-stgn.pt'); print(ck['model_id'], ck['provenance']['argv'])"
+
+A checkpoint is a `torch.save` dict (read back with `weights_only=True`, so a
+file cannot run code) in the nanoGPT manner:
+
+    format "glh.checkpoint", format_version, model_version   refused when they differ
+    config        TKSTGNConfig as a dict                       rebuilds the architecture
+    state_dict    weights and the normalisation buffers
+    normalisation x_mean, x_std (25, 4), dtheta_std, dforce_std (P, 25)
+    model_id      "<model>-<12 hex of the weights' sha256>"     goes out on every Target
+    provenance    data files (path, bytes, sha256), command line, code version, torch, seed, time
+    train         train config and per-epoch history
+
+`load_model(path)` alone rebuilds the model; a corrupted file, a file that is
+not a glh checkpoint, another format or model version, or weights that do not
+fit the config each raise CheckpointError naming what does not match.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import torch
+
+from inference.model import MODEL_VERSION, GraspModel, TKSTGNConfig, build_model
+from protocol.errors import ConfigError
+
+FORMAT = "glh.checkpoint"
+FORMAT_VERSION = 1
+
+
+class CheckpointError(ConfigError):
+    """A checkpoint file is unreadable, not a glh checkpoint, or from another model version."""
+
+
+def file_sha256(path: Path, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def code_version() -> str:
+    """glh's version, plus the git commit when run from a checkout (read from .git, no git needed)."""
+    try:
+        from importlib.metadata import version
+
+        v = version("glh")
+    except Exception:  # noqa: BLE001 - not installed: still say something
+        v = "unknown"
+    root = Path(__file__).resolve().parents[1] / ".git"
+    try:
+        head = (root / "HEAD").read_text().strip()
+        if head.startswith("ref: "):
+            ref = root / head[5:]
+            head = ref.read_text().strip() if ref.exists() else head[5:]
+        return f"{v}+g{head[:12]}"
+    except OSError:
+        return v
+
+
+def provenance(data_files: Sequence[Path], argv: Sequence[str] | None, seed: int) -> dict[str, Any]:
+    return {
+        "data": [{"path": str(p), "bytes": p.stat().st_size, "sha256": file_sha256(p)} for p in data_files],
+        "argv": list(sys.argv if argv is None else argv),
+        "code_version": code_version(),
+        "torch": str(torch.__version__),
+        "python": platform.python_version(),
+        "seed": seed,
+        "created_unix_s": int(time.time()),
+    }
+
+
+def model_id(model: GraspModel) -> str:
+    """'<model>-<12 hex>' from the weights (and normalisation), stable across save/load."""
+    h = hashlib.sha256()
+    for name, t in sorted(model.state_dict().items()):
+        h.update(name.encode())
+        h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    return f"{model.cfg.model}-{h.hexdigest()[:12]}"
+
+
+def make_checkpoint(model: GraspModel, prov: dict[str, Any], train: dict[str, Any] | None = None) -> dict[str, Any]:
+    model = model.cpu()
+    return {
+        "format": FORMAT, "format_version": FORMAT_VERSION, "model_version": MODEL_VERSION,
+        "config": model.cfg.to_dict(),
+        "state_dict": {k: v.detach().clone() for k, v in model.state_dict().items()},
+        "normalisation": model.normalisation(),
+        "model_id": model_id(model),
+        "provenance": prov,
+        "train": train or {},
+    }
+
+
+def save_checkpoint(ckpt: dict[str, Any], path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(ckpt, tmp)
+    tmp.replace(path)  # never leave a half-written checkpoint under the real name
+    return path
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Read and check a checkpoint dict (not yet a model); CheckpointError says what is wrong."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - truncated, corrupted, or not a torch file at all
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {str(e)[:200]})") from None
+    if not isinstance(ck, dict) or ck.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a glh checkpoint (format {ck.get('format') if isinstance(ck, dict) else type(ck).__name__!r})")
+    if ck.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"{path}: checkpoint format version {ck.get('format_version')!r}, "
+                              f"this build reads {FORMAT_VERSION}")
+    if ck.get("model_version") != MODEL_VERSION:
+        raise CheckpointError(f"{path}: model version {ck.get('model_version')!r}, this build's model is "
+                              f"version {MODEL_VERSION}: retrain with `glh train`")
+    for k in ("config", "state_dict", "normalisation", "model_id", "provenance"):
+        if k not in ck:
+            raise CheckpointError(f"{path}: checkpoint lacks {k!r}")
+    return ck
+
+
+def model_from_checkpoint(ck: dict[str, Any], path: str | Path = "<checkpoint>") -> GraspModel:
+    try:
+        cfg = TKSTGNConfig.from_dict(dict(ck["config"]))
+    except (ConfigError, TypeError) as e:
+        raise CheckpointError(f"{path}: model config does not fit this build: {e}") from None
+    model = build_model(cfg)
+    try:
+        model.load_state_dict(ck["state_dict"], strict=True)
+    except RuntimeError as e:
+        first = [l.strip() for l in str(e).splitlines() if l.strip()][:3]
+        raise CheckpointError(f"{path}: weights do not match the {cfg.model} config: {' '.join(first)}") from None
+    got = model_id(model)
+    if got != ck["model_id"]:
+        raise CheckpointError(f"{path}: weights hash to {got}, the checkpoint says {ck['model_id']} (corrupted?)")
+    return model.eval()
+
+
+def load_model(path: str | Path) -> tuple[GraspModel, dict[str, Any]]:
+    """(model in eval mode on CPU, checkpoint dict) from one file."""
+    ck = load_checkpoint(path)
+    return model_from_checkpoint(ck, path), ck

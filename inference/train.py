@@ -1,0 +1,277 @@
+"""`glh train`: learn TK-STGN (or a comparison model) from demonstration recordings.
+
+    glh train --data recordings/ --model tk-stgn --out tk-stgn.pt
+    glh train --data recordings/ --model act --out act.pt --epochs 100 --seed 1
+    torchrun --nproc_per_node 2 -m inference.train --data recordings/ --out tk-stgn.pt   # DDP
+
+Episodes are split by episode (--val-fraction held out, seeded), windows of
+M past samples and P future targets are cut inside each episode, the
+normalisation statistics come from the training split only. The loss is
+Σ_p ω_p · mean_i[(θ̂−θ*)² + (ĥ−h*)²], ω_p = e^-p / Σ e^-p, with errors in units
+of each node's residual std (so radians and newtons weigh alike; invalid pads
+masked), plus --steady-weight × the binary cross-entropy of the steady flag.
+Adam, lr 1e-4, batch 32 (paper Table 2). Validation every epoch; early stopping
+after --patience epochs without improvement keeps the best weights. --seed
+makes a run deterministic (same data, same threads -> same weights).
+
+Under torchrun (WORLD_SIZE > 1) each process trains on its shard of every
+epoch's batches with DistributedDataParallel (gloo on CPU, nccl on CUDA);
+rank 0 writes the checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import logging
+import os
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from inference.checkpoint import make_checkpoint, provenance, save_checkpoint
+from inference.dataset import (Episode, Windows, data_files, load_episodes, make_windows,
+                               normalisation_stats, split_episodes)
+from inference.evaluate import baseline_metrics, metrics, predict_windows
+from inference.fast import resolve_device
+from inference.model import MODEL_NAMES, GraspModel, TKSTGNConfig, build_model, exp_weights
+from protocol.errors import ConfigError, GlhError
+
+log = logging.getLogger("glh.train")
+
+
+@dataclass
+class TrainConfig:
+    """One training run; paper Table 2 defaults."""
+
+    out: str = "tk-stgn.pt"
+    data: list[str] = field(default_factory=list)
+    epochs: int = 50
+    batch_size: int = 32
+    lr: float = 1e-4
+    patience: int = 8  # epochs without validation improvement before stopping
+    val_fraction: float = 0.2
+    steady_weight: float = 0.1
+    seed: int = 0
+    device: str = "auto"
+    threads: int | None = None  # torch CPU threads; None: leave torch's default
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "batch_size", "patience"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} {getattr(self, name)}: must be at least 1")
+        if not self.lr > 0:
+            raise ConfigError(f"lr {self.lr}: must be positive")
+        if not 0.0 < self.val_fraction < 1.0:
+            raise ConfigError(f"val_fraction {self.val_fraction}: use 0 < f < 1")
+        if self.steady_weight < 0:
+            raise ConfigError(f"steady_weight {self.steady_weight}: must be >= 0")
+
+
+@dataclass
+class TrainResult:
+    checkpoint: dict[str, Any]
+    path: Path | None
+    history: list[dict[str, float]]
+    baseline: dict[str, Any]
+
+
+def loss_fn(model: GraspModel, out: tuple[torch.Tensor, ...], batch: dict[str, torch.Tensor],
+            weights: torch.Tensor, steady_weight: float) -> torch.Tensor:
+    theta, force, steady = out  # (B, P, N), (B, P, N), (B, N)
+    base = model.module if hasattr(model, "module") else model
+    et = (theta - batch["theta"]) / base.dtheta_std  # (B, P, N) in residual-std units
+    ef = (force - batch["force"]) / base.dforce_std * batch["force_valid"]  # (B, P, N), invalid pads 0
+    per_step = (et ** 2).mean(dim=-1) + (ef ** 2).mean(dim=-1)  # (B, P) mean over nodes
+    pred = (per_step * weights).sum(dim=-1).mean()  # Σ_p ω_p ·, mean over the batch
+    return pred + steady_weight * F.binary_cross_entropy_with_logits(steady, batch["steady"])
+
+
+def _tensors(w: Windows, device: torch.device) -> dict[str, torch.Tensor]:
+    return {"x": torch.from_numpy(w.x).to(device), "theta": torch.from_numpy(w.theta).to(device),
+            "force": torch.from_numpy(w.force).to(device),
+            "force_valid": torch.from_numpy(w.force_valid.astype(np.float32)).to(device),
+            "steady": torch.from_numpy(w.steady).to(device)}
+
+
+def _dist() -> tuple[int, int]:
+    """(rank, world size); initialises the process group under torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return dist.get_rank(), world
+
+
+def train(episodes: Sequence[Episode], model_cfg: TKSTGNConfig, cfg: TrainConfig,
+          argv: Sequence[str] | None = None, files: Sequence[Path] = ()) -> TrainResult:
+    """Train on episodes; write cfg.out (rank 0) unless it is empty; return the checkpoint dict."""
+    from tqdm import tqdm
+
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    rank, world = _dist()
+    device = resolve_device(cfg.device)
+    if device.type == "cuda" and world > 1:
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+    train_idx, val_idx = split_episodes(episodes, cfg.val_fraction, cfg.seed)
+    w_train = make_windows([episodes[i] for i in train_idx], model_cfg.history, model_cfg.horizon)
+    w_val = make_windows([episodes[i] for i in val_idx], model_cfg.history, model_cfg.horizon)
+    stats = normalisation_stats(w_train)
+
+    torch.manual_seed(cfg.seed)
+    model = build_model(model_cfg)
+    model.set_normalisation({k: torch.from_numpy(v) for k, v in stats.items()})
+    model.to(device)
+    net: torch.nn.Module = model
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel as DDP
+
+        net = DDP(model, device_ids=[device.index] if device.type == "cuda" else None)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    weights = exp_weights(model_cfg.horizon).to(device)  # (P,) ω_p
+    data = _tensors(w_train, device)
+    val_t = _tensors(w_val, device)
+    baseline = baseline_metrics(w_val, model_cfg.horizon)
+
+    def predict(x: np.ndarray) -> tuple[np.ndarray, ...]:
+        with torch.no_grad():
+            return tuple(t.cpu().numpy() for t in model(torch.from_numpy(x).to(device)))
+
+    history: list[dict[str, float]] = []
+    best = (float("inf"), -1, copy.deepcopy(model.state_dict()))
+    n = len(w_train)
+    steps = max(1, n // (cfg.batch_size * world))
+    if rank == 0:
+        log.info("%s: %d train / %d val episodes, %d / %d windows, %d params, %s, world %d", model_cfg.model,
+                 len(train_idx), len(val_idx), n, len(w_val), sum(p.numel() for p in model.parameters()),
+                 device, world)
+    for epoch in range(cfg.epochs):
+        net.train()
+        order = np.random.default_rng([cfg.seed, epoch]).permutation(n)
+        shard = order[: steps * cfg.batch_size * world][rank::world]  # equal batches on every rank
+        bar = tqdm(range(steps), desc=f"epoch {epoch + 1}/{cfg.epochs}", leave=False,
+                   disable=not cfg.progress or rank != 0, file=sys.stderr)
+        running = 0.0
+        for s in bar:
+            idx = torch.from_numpy(shard[s * cfg.batch_size:(s + 1) * cfg.batch_size]).to(device)
+            batch = {k: v.index_select(0, idx) for k, v in data.items()}
+            loss = loss_fn(net, net(batch["x"]), batch, weights, cfg.steady_weight)  # type: ignore[arg-type]
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            running += float(loss.detach())
+            bar.set_postfix(loss=f"{running / (s + 1):.4f}")
+        net.eval()
+        with torch.no_grad():
+            val_loss = float(loss_fn(model, model(val_t["x"]), val_t, weights, cfg.steady_weight))
+        m = metrics(*predict_windows(predict, w_val), w_val)
+        row = {"epoch": epoch + 1, "train_loss": running / steps, "val_loss": val_loss,
+               **{k: v for k, v in m.items() if not isinstance(v, list)}}
+        history.append(row)
+        if rank == 0 and cfg.progress:
+            tqdm.write(f"epoch {epoch + 1:3d}  train {row['train_loss']:.4f}  val {val_loss:.4f}  "
+                       f"θ MAE {m['theta_mae_rad.p1']:.4f} rad (repeat-last {baseline['theta_mae_rad.p1']:.4f})  "
+                       f"h MAE {m['force_mae_n.p1']:.4f} N (repeat-last {baseline['force_mae_n.p1']:.4f})  "
+                       f"steady acc {m['steady_acc']:.3f}", file=sys.stderr)
+        if val_loss < best[0]:
+            best = (val_loss, epoch + 1, copy.deepcopy(model.state_dict()))
+        elif epoch + 1 - best[1] >= cfg.patience:
+            if rank == 0 and cfg.progress:
+                tqdm.write(f"early stop: no improvement for {cfg.patience} epochs", file=sys.stderr)
+            break
+    model.load_state_dict(best[2])
+    model.cpu().eval()
+    train_info = {
+        "config": asdict(cfg), "history": history, "best_epoch": best[1], "best_val_loss": best[0],
+        "baseline_val": {k: v for k, v in baseline.items() if not isinstance(v, list)},
+        "train_episodes": [episodes[i].key for i in train_idx], "val_episodes": [episodes[i].key for i in val_idx],
+        "windows": {"train": n, "val": len(w_val)}, "world_size": world,
+    }
+    ckpt = make_checkpoint(model, provenance(list(files), argv, cfg.seed), train_info)
+    path = None
+    if rank == 0 and cfg.out:
+        path = save_checkpoint(ckpt, cfg.out)
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()
+    return TrainResult(ckpt, path, history, baseline)
+
+
+EXAMPLES = """examples:
+  glh train --data recordings/ --model tk-stgn --out tk-stgn.pt
+  glh train --data a.mcap b.mcap --model act --out act.pt --epochs 100 --seed 1
+  glh train --data recordings/ --model tk-gcn --horizon 3 --out tk-gcn.pt
+  torchrun --nproc_per_node 2 -m inference.train --data recordings/ --out tk-stgn.pt
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="glh train", description=__doc__.split("\n\n")[0].strip("` "),
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EXAMPLES)
+    p.add_argument("--data", nargs="+", required=True, metavar="PATH",
+                   help="recordings: .mcap files, .npz episode archives, or directories of them")
+    p.add_argument("--model", choices=MODEL_NAMES, default="tk-stgn", help="architecture (default: tk-stgn)")
+    p.add_argument("--out", required=True, metavar="FILE", help="checkpoint to write")
+    t = TrainConfig()
+    p.add_argument("--epochs", type=int, default=t.epochs, help="max epochs (default: %(default)s)")
+    p.add_argument("--batch-size", type=int, default=t.batch_size, help="per process (default: %(default)s)")
+    p.add_argument("--lr", type=float, default=t.lr, help="Adam learning rate (default: %(default)s)")
+    p.add_argument("--patience", type=int, default=t.patience, help="early stopping (default: %(default)s)")
+    p.add_argument("--val-fraction", type=float, default=t.val_fraction, help="episodes held out (default: %(default)s)")
+    p.add_argument("--steady-weight", type=float, default=t.steady_weight,
+                   help="weight of the steady-flag loss (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=t.seed, help="seed for split, init and batches (default: %(default)s)")
+    p.add_argument("--device", default="auto", help="auto | cpu | cuda[:i] (default: auto)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads per process")
+    m = TKSTGNConfig()
+    g = p.add_argument_group("model", "architecture (paper Table 2 defaults)")
+    g.add_argument("--history", type=int, default=m.history, help="M past samples (default: %(default)s)")
+    g.add_argument("--horizon", type=int, default=m.horizon, help="P predicted steps (default: %(default)s)")
+    g.add_argument("--graph-dim", type=int, default=m.graph_dim, help="D per graph layer (default: %(default)s)")
+    g.add_argument("--lstm-dim", type=int, default=m.lstm_dim, help="BiLSTM width per direction (default: %(default)s)")
+    g.add_argument("--mlp-dim", type=int, default=m.mlp_dim, help="MLP width (default: %(default)s)")
+    g.add_argument("--self-loops", action="store_true", help="build S from A + I (default: no self loops)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar or per-epoch lines")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+    try:
+        model_cfg = TKSTGNConfig(model=args.model, history=args.history, horizon=args.horizon,
+                                 graph_dim=args.graph_dim, lstm_dim=args.lstm_dim, mlp_dim=args.mlp_dim,
+                                 self_loops=args.self_loops)
+        cfg = TrainConfig(out=args.out, data=list(args.data), epochs=args.epochs, batch_size=args.batch_size,
+                          lr=args.lr, patience=args.patience, val_fraction=args.val_fraction,
+                          steady_weight=args.steady_weight, seed=args.seed, device=args.device,
+                          threads=args.threads, progress=not args.no_progress)
+        episodes = load_episodes(args.data, min_len=model_cfg.history + model_cfg.horizon)
+        res = train(episodes, model_cfg, cfg, argv=["glh", "train", *(sys.argv[1:] if argv is None else argv)],
+                    files=data_files(args.data))
+    except (GlhError, RuntimeError) as e:
+        print(f"glh train: {e}", file=sys.stderr)
+        return 2
+    if res.path is not None:
+        last = res.history[res.checkpoint["train"]["best_epoch"] - 1]
+        b = res.baseline
+        print(f"glh train: wrote {res.path} ({res.checkpoint['model_id']}), best epoch "
+              f"{res.checkpoint['train']['best_epoch']}: val θ MAE {last['theta_mae_rad.p1']:.4f} rad "
+              f"(repeat-last {b['theta_mae_rad.p1']:.4f}), h MAE {last['force_mae_n.p1']:.4f} N "
+              f"(repeat-last {b['force_mae_n.p1']:.4f}), steady acc {last['steady_acc']:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

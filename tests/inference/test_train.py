@@ -1,0 +1,93 @@
+import torch
+import pytest
+
+from inference import evaluate, train as train_mod
+from inference.checkpoint import CheckpointError, load_checkpoint, load_model, save_checkpoint
+from inference.model import TKSTGNConfig
+from inference.train import TrainConfig, train
+
+TINY = dict(graph_dim=8, lstm_dim=16, mlp_dim=64, horizon=3)
+
+
+def _train(episodes, seed=0, epochs=2, model="tk-stgn", lr=1e-3, out=""):
+    return train(episodes, TKSTGNConfig(model=model, **TINY),
+                 TrainConfig(out=str(out), epochs=epochs, seed=seed, lr=lr, threads=1, progress=False))
+
+
+def test_same_seed_same_weights(episodes):
+    a, b = _train(episodes[:6], seed=5), _train(episodes[:6], seed=5)
+    assert a.checkpoint["model_id"] == b.checkpoint["model_id"]
+    assert all(torch.equal(a.checkpoint["state_dict"][k], v) for k, v in b.checkpoint["state_dict"].items())
+    c = _train(episodes[:6], seed=6)
+    assert c.checkpoint["model_id"] != a.checkpoint["model_id"]
+
+
+def test_training_beats_repeat_last(episodes):
+    res = _train(episodes, epochs=6, lr=2e-3)
+    best = res.history[res.checkpoint["train"]["best_epoch"] - 1]
+    base = res.baseline
+    assert best["theta_mae_rad.all"] < 0.75 * base["theta_mae_rad.all"]
+    assert best["val_loss"] < res.history[0]["val_loss"]
+
+
+def test_checkpoint_round_trip_and_bad_checkpoints(tmp_path, episodes):
+    res = _train(episodes[:5], epochs=1, out=tmp_path / "m.pt", model="act")
+    model, ck = load_model(tmp_path / "m.pt")
+    assert ck["model_id"] == res.checkpoint["model_id"] and model.cfg.model == "act"
+    assert ck["provenance"]["code_version"] and "normalisation" in ck and ck["train"]["val_episodes"]
+    x = torch.rand(3, 4, 25, 4)
+    from inference.checkpoint import model_from_checkpoint
+
+    again = model_from_checkpoint(res.checkpoint)
+    assert all(torch.equal(p, q) for p, q in zip(model(x), again(x)))
+
+    bad = dict(ck, model_version=999)
+    save_checkpoint(bad, tmp_path / "old.pt")
+    with pytest.raises(CheckpointError, match="model version 999"):
+        load_model(tmp_path / "old.pt")
+    wrong = dict(ck, config=dict(ck["config"], model="tk-stgn"))
+    save_checkpoint(wrong, tmp_path / "wrong.pt")
+    with pytest.raises(CheckpointError, match="do not match the tk-stgn config"):
+        load_model(tmp_path / "wrong.pt")
+    sd = dict(ck["state_dict"])
+    k = next(iter(sd))
+    sd[k] = sd[k] + 1
+    save_checkpoint(dict(ck, state_dict=sd), tmp_path / "tampered.pt")
+    with pytest.raises(CheckpointError, match="corrupted"):
+        load_model(tmp_path / "tampered.pt")
+    raw = (tmp_path / "m.pt").read_bytes()
+    (tmp_path / "cut.pt").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        load_checkpoint(tmp_path / "cut.pt")
+    torch.save({"weights": 1}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="not a glh checkpoint"):
+        load_checkpoint(tmp_path / "other.pt")
+
+
+def test_cli_train_then_eval(tmp_path, npz_data, capsys):
+    out = tmp_path / "k.pt"
+    rc = train_mod.main(["--data", str(npz_data), "--model", "tk-gcn", "--out", str(out), "--epochs", "1",
+                         "--graph-dim", "8", "--mlp-dim", "32", "--horizon", "2", "--no-progress", "--threads", "1"])
+    assert rc == 0 and out.exists()
+    ck = load_checkpoint(out)
+    assert ck["provenance"]["data"][0]["sha256"] and ck["provenance"]["argv"][:2] == ["glh", "train"]
+    assert "repeat-last" in capsys.readouterr().out
+    rc = evaluate.main(["--checkpoint", str(out), str(out), "--data", str(npz_data), "--split", "val",
+                        "--per-node", "--json", str(tmp_path / "e.json"), "--threads", "1"])
+    text = capsys.readouterr().out
+    assert rc == 0 and "repeat-last" in text and "Thumb3" in text and ck["model_id"] in text
+
+
+def test_cli_errors(tmp_path, capsys):
+    assert train_mod.main(["--data", str(tmp_path), "--out", str(tmp_path / "x.pt")]) == 2
+    assert "no .mcap or .npz" in capsys.readouterr().err
+    (tmp_path / "x.pt").write_bytes(b"garbage")
+    assert evaluate.main(["--checkpoint", str(tmp_path / "x.pt"), "--data", str(tmp_path)]) == 2
+
+
+@pytest.mark.parametrize("mod,prog", [(train_mod, "glh train"), (evaluate, "glh eval")])
+def test_help_has_examples(mod, prog, capsys):
+    with pytest.raises(SystemExit):
+        mod.main(["--help"])
+    text = capsys.readouterr().out
+    assert "example" in text and prog in text
