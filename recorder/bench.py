@@ -81,14 +81,18 @@ def bench_writer(payloads: list[bytes], path: Path, validate: bool) -> float:
 
 
 # -- the publisher process ------------------------------------------------------------------
-def publisher_main(endpoint: str) -> int:
+CONGESTION = ("block", "drop")  # block: the glove's mode for samples and events; drop: its mode for raw frames
+
+
+def publisher_main(endpoint: str, congestion: str = "block") -> int:
     """Child: connect, wait for the recorder, then for each 'RATE N' line on stdin flood N messages."""
     import zenoh
 
     from protocol.zenoh_args import open_session
 
     with open_session(zenoh_args("peer", connect=[endpoint], no_multicast=True)) as z:
-        pub = z.declare_publisher(KEY, congestion_control=zenoh.CongestionControl.DROP)
+        mode = {"block": zenoh.CongestionControl.BLOCK, "drop": zenoh.CongestionControl.DROP}[congestion]
+        pub = z.declare_publisher(KEY, congestion_control=mode)
         for _ in range(200):  # bounded: ~10-20 s (get returns at once while no route exists yet)
             if list(z.liveliness().get(READY_KEY, timeout=0.05)):
                 break
@@ -121,7 +125,10 @@ def publisher_main(endpoint: str) -> int:
     return 0
 
 
-def bench_zenoh(rates: list[int], step_s: float, out_dir: Path, deadline: float) -> list[dict[str, float]]:
+def bench_zenoh(rates: list[int], step_s: float, out_dir: Path, deadline: float,
+                congestion: str = "block") -> list[dict[str, float]]:
+    """The rate ladder: zero loss means every message recorded AND the publisher kept the offered rate
+    (with `block`, a recorder that falls behind slows the publisher down instead of losing messages)."""
     from protocol.zenoh_args import open_session
     from recorder.service import Progress, RecordConfig, run
 
@@ -150,7 +157,8 @@ def bench_zenoh(rates: list[int], step_s: float, out_dir: Path, deadline: float)
     # the liveliness token tells the publisher the recorder is subscribed
     with open_session(zenoh_args("peer", connect=[endpoint], no_multicast=True)) as z:
         token = z.liveliness().declare_token(READY_KEY)
-        child = subprocess.Popen([sys.executable, "-m", "recorder.bench", "--publisher", endpoint],
+        child = subprocess.Popen([sys.executable, "-m", "recorder.bench", "--publisher", endpoint,
+                                  "--congestion", congestion],
                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         try:
             line = child.stdout.readline().strip() if child.stdout else ""
@@ -213,7 +221,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--step-s", type=float, default=1.5, help="seconds per rate (default: 1.5)")
     p.add_argument("--repeats", type=int, default=3, help="repeats of the in-process baselines (default: 3)")
     p.add_argument("--n", type=int, default=30000, help="messages per baseline repeat (default: 30000)")
-    p.add_argument("--max-s", type=float, default=60.0, help="bound on the whole run (default: 60)")
+    p.add_argument("--congestion", choices=(*CONGESTION, "both"), default="both",
+                   help="publisher congestion control: block (samples, events), drop (raw frames), or both "
+                        "(default: both; the headline figure is block)")
+    p.add_argument("--max-s", type=float, default=90.0, help="bound on the whole run (default: 90)")
     p.add_argument("--publisher", default=None, help=argparse.SUPPRESS)
     return p
 
@@ -221,7 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.publisher:
-        return publisher_main(args.publisher)
+        return publisher_main(args.publisher, args.congestion if args.congestion != "both" else "block")
     deadline = time.monotonic() + args.max_s
     rates = sorted(int(float(r)) for r in args.rates.split(","))
     figures: dict[str, float] = {}
@@ -235,26 +246,32 @@ def main(argv: list[str] | None = None) -> int:
             runs = [fn(i) for i in range(args.repeats)]
             figures[f"recorder.{name}.msg_s"] = round(statistics.median(runs))
             print(f"  {name:<14} {statistics.median(runs):>10,.0f} msg/s  (median of {len(runs)})", file=sys.stderr)
-        rows = bench_zenoh(rates, args.step_s, tmpd / "zenoh", deadline)
-    passing = [r["rate_msg_s"] for r in rows if r["zero_loss"]]
-    figures["recorder.zenoh.max_zero_loss_msg_s"] = max(passing) if passing else 0
-    for r in rows:
-        figures[f"recorder.zenoh.at_{int(r['rate_msg_s'])}.received_msg_s_ratio"] = round(r["received"] / r["sent"], 4)
-        figures[f"recorder.zenoh.at_{int(r['rate_msg_s'])}.publisher_msg_s"] = round(r["publisher_msg_s"])
+        modes = CONGESTION if args.congestion == "both" else (args.congestion,)
+        ladders = {m: bench_zenoh(rates, args.step_s, tmpd / f"zenoh-{m}", deadline, m) for m in modes}
+    for m, rows in ladders.items():
+        passing = [r["rate_msg_s"] for r in rows if r["zero_loss"]]
+        figures[f"recorder.zenoh.{m}.max_zero_loss_msg_s"] = max(passing) if passing else 0
+        for r in rows:
+            at = f"recorder.zenoh.{m}.at_{int(r['rate_msg_s'])}"
+            figures[f"{at}.received_ratio"] = round(r["received"] / r["sent"], 4)
+            figures[f"{at}.publisher_msg_s"] = round(r["publisher_msg_s"])
+    figures["recorder.zenoh.max_zero_loss_msg_s"] = figures[f"recorder.zenoh.{modes[0]}.max_zero_loss_msg_s"]
     figures["recorder.target.msg_s"] = 50000
     figures["recorder.machine.cpu_count"] = os.cpu_count() or 0
-    print(table(figures, rows))
+    print(table(figures, ladders))
     if args.json:
         args.json.write_text(json.dumps(figures, indent=1, sort_keys=True) + "\n")
     return 0
 
 
-def table(figures: dict[str, float], rows: list[dict[str, float]]) -> str:
-    lines = ["glh bench recorder", f"{'measure':<38}{'value':>14}",
-             *(f"{k:<38}{v:>14,.0f}" for k, v in figures.items() if not k.startswith("recorder.zenoh.at_")),
-             "", f"{'zenoh rate msg/s':>18}{'sent':>10}{'received':>10}{'lost':>8}{'pub msg/s':>12}  zero-loss"]
-    lines += [f"{r['rate_msg_s']:>18,.0f}{r['sent']:>10.0f}{r['received']:>10.0f}{r['lost']:>8.0f}"
-              f"{r['publisher_msg_s']:>12,.0f}  {'yes' if r['zero_loss'] else 'no'}" for r in rows]
+def table(figures: dict[str, float], ladders: dict[str, list[dict[str, float]]]) -> str:
+    lines = ["glh bench recorder", f"{'measure':<44}{'value':>14}",
+             *(f"{k:<44}{v:>14,.0f}" for k, v in figures.items() if ".at_" not in k)]
+    for mode, rows in ladders.items():
+        lines += ["", f"{'zenoh ' + mode + ' msg/s':>18}{'sent':>10}{'received':>10}{'lost':>8}{'pub msg/s':>12}"
+                      "  zero-loss"]
+        lines += [f"{r['rate_msg_s']:>18,.0f}{r['sent']:>10.0f}{r['received']:>10.0f}{r['lost']:>8.0f}"
+                  f"{r['publisher_msg_s']:>12,.0f}  {'yes' if r['zero_loss'] else 'no'}" for r in rows]
     return "\n".join(lines)
 
 

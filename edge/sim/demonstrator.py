@@ -40,6 +40,7 @@ FORCE_SHARE = {"Index": 0.30, "Middle": 0.30, "Ring": 0.22, "Pinky": 0.18}
 THUMB_SHARE = 0.35
 INTEGRAL_GAIN = 0.08  # closure per N per s
 FORCE_FILTER_S = 0.02
+TOPDOWN_THUMB_OPEN = 0.3  # rad, thumb flexion while it swings into opposition over the table
 #: (open, fist) joint angles per joint kind and grasp mode; thumb abduction is held once opposed
 FIST = {
     "side": {"InHand": 0.25, "1": 1.5, "2": 1.75, "3": 1.3, "HandThumb1": 1.45, "HandThumb2": 1.2, "HandThumb3": 1.3},
@@ -112,6 +113,9 @@ class ScriptedDemonstrator:
             self.q_fist[i1] = min(self.q_fist[i1], float(np.arcsin(min(reach / thumb_len, 1.0))))
         self.q_open = np.array([OPEN.get(_kind(j), 0.0) for j in HAND_JOINTS])
         self.q_open[HAND_JOINTS.index("HandThumb1")] = self.q_fist[HAND_JOINTS.index("HandThumb1")]
+        if mode == "top-down":  # the thumb opens pre-curled, so its swing into opposition clears the table
+            for j in ("HandThumb2", "HandThumb3"):
+                self.q_open[HAND_JOINTS.index(j)] = TOPDOWN_THUMB_OPEN
         self.q_relaxed = np.array([RELAXED.get(_kind(j), 0.0) for j in HAND_JOINTS])
         self.q_start = world.joint_angles()[0] if world.placement.initial_flexion_rad.any() else self.q_relaxed
         self.fingers = [np.array([i for i, j in enumerate(HAND_JOINTS) if _finger(j) == f
@@ -119,6 +123,15 @@ class ScriptedDemonstrator:
         # the phalanx pads only: metacarpal pads carry the palm's reaction, not the finger's squeeze
         self._finger_pads = [np.array([NODE_INDEX[n] for n in FINGERS[f.lower()] if not n.startswith("InHand")])
                              for f in FINGERS5]
+        self._finger_sum = np.zeros((5, 25))
+        for i, idx in enumerate(self._finger_pads):
+            self._finger_sum[i, idx] = 1.0
+        self._targets = np.array([self.target_n[f] for f in FINGERS5])
+        # per joint: which finger's closure drives it (-1 -> none: held open), and its open -> fist span
+        self._finger_of_joint = np.full(n, 5)
+        for i, idx in enumerate(self.fingers):
+            self._finger_of_joint[idx] = i
+        self._span = np.where(self._finger_of_joint < 5, self.q_fist - self.q_open, 0.0)
         self.alpha = np.zeros(5)  # closure per finger, 0 open .. 1 fist
         self.contact = np.zeros(5, bool)
         self.force_filtered = np.zeros(5)
@@ -132,7 +145,7 @@ class ScriptedDemonstrator:
     def finger_forces(self) -> np.ndarray:
         """(5,) summed phalanx-pad force per finger (thumb Thumb1-3; fingers <F>1-3)."""
         h = self.world.pad_forces_n(object_only=True)  # the person feels the object, not the table
-        return np.array([h[idx].sum() for idx in self._finger_pads])
+        return self._finger_sum @ h
 
     def control(self, t: float) -> None:
         """Set the arm pose and the 20 joint targets for episode time t (s)."""
@@ -146,23 +159,17 @@ class ScriptedDemonstrator:
         k = 1.0 - np.exp(-dt / FORCE_FILTER_S) if dt > 0 else 1.0
         self.force_filtered += k * (self.finger_forces() - self.force_filtered)
         if t < 1.0:
-            q = self.q_start
+            q = self.q_start.copy()
         elif t < 1.8:
             q = self.q_start + (self.q_open - self.q_start) * minimum_jerk((t - 1.0) / 0.8)
         else:
             sched = minimum_jerk((t - 1.8) / (1.2 / self.v.speed))
-            for i, f in enumerate(FINGERS5):
-                if not self.contact[i]:
-                    self.alpha[i] = sched
-                    self.contact[i] = self.force_filtered[i] > 0.3 and t > 2.0
-                else:
-                    err = self.target_n[f] - self.force_filtered[i]
-                    self.alpha[i] = float(np.clip(self.alpha[i] + INTEGRAL_GAIN * err * dt, 0.0, 1.0))
-            q = self.q_open.copy()
-            for i, idx in enumerate(self.fingers):
-                q[idx] = self.q_open[idx] + self.alpha[i] * (self.q_fist[idx] - self.q_open[idx])
-        q = q.copy()
+            free = ~self.contact
+            err = self._targets - self.force_filtered
+            self.alpha = np.where(free, sched, np.clip(self.alpha + INTEGRAL_GAIN * err * dt, 0.0, 1.0))
+            if t > 2.0:
+                self.contact |= free & (self.force_filtered > 0.3)
+            q = self.q_open + np.append(self.alpha, 0.0)[self._finger_of_joint] * self._span
         q[0] = self.v.wrist_rad
         self.q_target = q
         w.set_joint_targets(q)
-

@@ -104,8 +104,7 @@ def run_episode(spec: EpisodeSpec, world: SimWorld | None = None) -> EpisodeResu
                 max_force = max(max_force, float(sample.force_n.max()))
                 emit(sample)
             if spec.raw and k % tactile_every == 0:
-                h = world.glove_state()[2]
-                counts = np.round(np.minimum(h, 20.0) / 20.0 * 65535.0).astype(np.float32)
+                counts = np.round(np.minimum(world.tactile_n(), 20.0) * (65535.0 / 20.0)).astype(np.float32)
                 emit(RawTactileFrame(rig, 0, t_ns(t), 0x51, board_seq, counts, counts / 65535.0 * 20.0))
                 board_seq = (board_seq + 1) & 0xFFFF
             demo.control(t)

@@ -4,8 +4,9 @@
 
 Hand frame (right hand; the left mirrors x): x toward the thumb, y from the
 wrist toward the fingertips, z out of the palm (protocol.topology pad frame).
-Bodies: a mocap `mount` (the arm / the demonstrator's forearm: it carries the
-hand to the grasp pose and lifts), the palm on the wrist hinge `Hand`, four
+Bodies: a mocap `mount` (the demonstrator's intent for the forearm) and the
+free body `arm` welded to it (soft weld, ARM_SOLREF), which carries the hand
+to the grasp pose and lifts it with a real velocity, the palm on the wrist hinge `Hand`, four
 metacarpals on `InHand<F>` (cupping), three phalanges per finger on
 `Hand<F>1..3` (flexion), the thumb metacarpal on `HandThumb1` (palmar
 abduction, lifting the thumb out of the palm) and two thumb phalanges on
@@ -34,6 +35,11 @@ from protocol import objects as catalogue
 from protocol.errors import ConfigError
 from protocol.topology import NODE_INDEX
 
+#: the arm: the hand rides on a free body welded (soft constraint) to the mocap `mount`, so moving the
+#: mount moves the hand *dynamically* -- the hand has a real velocity and friction drags the object along.
+#: (A hand parented directly to a mocap body is teleported: contact friction, a velocity constraint,
+#: never sees the hand move and the object is left behind on the lift.)
+ARM_SOLREF = (0.01, 1.0)
 TIMESTEP_S = 0.0025  # 400 Hz physics; raw tactile (200 Hz) every 2 steps
 REFERENCE_HAND_M = 0.185  # the pad layout of protocol.topology is an 18.5 cm hand
 FINGERS4 = ("Index", "Middle", "Ring", "Pinky")
@@ -224,11 +230,14 @@ def build_mjcf(skeleton: str | Skeleton, object_name: str, profile: str | Actuat
 <worldbody>
 <geom name="table" type="plane" size="1 1 0.01" contype="1" conaffinity="1" friction="{TABLE_FRICTION} 0.005 0.0001"/>
 {obj_xml}
-<body name="mount" mocap="true" pos="0 0 0.5">
+<body name="mount" mocap="true" pos="0 0 0.5"/>
+<body name="arm" pos="0 0 0.5" gravcomp="1"><freejoint name="arm"/>
+<inertial pos="0 0 0" mass="0.5" diaginertia="1e-3 1e-3 1e-3"/>
 {_hand_xml(g, act)}
 </body>
 </worldbody>
 <equality>
+<weld name="arm" body1="mount" body2="arm" relpose="0 0 0 1 0 0 0" solref="{ARM_SOLREF[0]} {ARM_SOLREF[1]}"/>
 {chr(10).join(equalities)}
 </equality>
 <actuator>

@@ -30,10 +30,16 @@ from protocol.errors import SimulationError
 from protocol.messages import FORCE_MAX_N, GloveSample
 from protocol.topology import HAND_JOINTS, NODE_JOINT_INDEX, NODE_NAMES, NUM_NODES
 
-APPROACH_GAP_M = 0.004  # palm-to-object gap at the grasp pose
+APPROACH_GAP_M = 0.004
+#: top-down: where the object's centre sits in the hand (18.5 cm hand, m; y is added to the radius), a pinch
+#: between the thumb tip and the index/middle tips near the object's equator (tuned on carambola; see README)
+TOPDOWN_CENTER = (0.025, 0.055, 0.04)
+TOPDOWN_CENTER_LARGE = (0.03, 0.045, 0.055)  # objects of 76 mm and more (pitaya): deeper in the hand  # palm-to-object gap at the grasp pose
 RETRACT_M = 0.06  # how far back the hand waits before the approach
 LIFT_M = 0.10  # the lift of paper §IV ("to a specified height")
-PAD_FORCE_CLIP_N = 25.0  # the glove's pads saturate (~20 N, paper §III-A); the wire allows 30
+PAD_FORCE_CLIP_N = 25.0
+_BAD_WARNINGS = [int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL),
+                 int(mujoco.mjtWarning.mjWARN_BADQACC)]  # the glove's pads saturate (~20 N, paper §III-A); the wire allows 30
 
 
 @dataclass(frozen=True)
@@ -86,7 +92,12 @@ class SimWorld:
         self._obj_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "object")
         self._obj_q = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object")]
         self._palm = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "palm")
+        self._arm_q = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "arm")]
         self._torque_max0 = m.actuator_forcerange[self._act_ids, 1].copy()
+        self._pads_at = -1.0
+        self._pads_cache = (np.zeros(NUM_NODES), np.zeros(NUM_NODES))
+        self._ctrl_lo, self._ctrl_hi = m.actuator_ctrlrange[self._act_ids].T.copy()
+        self._quat = np.array([1.0, 0.0, 0.0, 0.0])
         self.placement = Placement()
         self.grasp_pos = np.zeros(3)
         self.grasp_rot = np.eye(3)
@@ -106,6 +117,9 @@ class SimWorld:
         """(3,) where the object's centre sits in the hand frame at the grasp pose."""
         s, o = self.geometry.scale, self.obj
         r = o.diameter_m / 2
+        if o.grasp_mode == "top-down":  # a pinch at the object's equator, between thumb tip and finger tips
+            x, y, z = TOPDOWN_CENTER_LARGE if r >= 0.038 else TOPDOWN_CENTER
+            return self.geometry.pos((x * s, y * s + r, max(z * s, PALM_HALF_Z + APPROACH_GAP_M + r)))
         # clear of the opposed thumb (its base at y = THUMB_BASE[1]), never beyond the middle of the palm
         y = max(0.062 * s, (THUMB_BASE[1] + FINGER_R["Thumb"]) * s + 0.007 + r)
         return self.geometry.pos((0.006 * s, y, PALM_HALF_Z + APPROACH_GAP_M + r))
@@ -116,6 +130,7 @@ class SimWorld:
         rng = rng or np.random.default_rng(0)
         m, d, o = self.model, self.data, self.obj
         mujoco.mj_resetData(m, d)
+        self._pads_at = -1.0
         pl = Placement()
         if rnd.placement:
             pl.object_xy_m = rng.uniform(-0.012, 0.012, 2) if o.grasp_mode == "top-down" \
@@ -142,9 +157,12 @@ class SimWorld:
             grasp_height = max(grasp_height, half)
         center_world = np.array([0.0, 0.0, grasp_height])  # the nominal spot: placement moves the object only
         self.grasp_rot = r_hand
+        self._quat = mat_to_quat(r_hand)
         self.grasp_pos = center_world - r_hand @ self.object_center_in_hand()
         self.set_mount(retract_m, 0.0)
         d.mocap_pos[0], d.mocap_quat[0] = self._mount_pose()
+        d.qpos[self._arm_q:self._arm_q + 3] = d.mocap_pos[0]  # the arm starts where the mount is
+        d.qpos[self._arm_q + 3:self._arm_q + 7] = d.mocap_quat[0]
         mujoco.mj_forward(m, d)
         if rnd.initial_posture:
             self.set_posture(self.posture_from_flexion(pl.initial_flexion_rad))
@@ -170,11 +188,12 @@ class SimWorld:
         self.data.qvel[self._vadr] = 0.0
         self.data.ctrl[self._act_ids] = q20[[HAND_JOINTS.index(a.joints[0]) for a in self.actuation.actuators]]
         mujoco.mj_forward(self.model, self.data)
+        self._pads_at = -1.0
 
     # ---- commands -------------------------------------------------------------------
     def _mount_pose(self) -> tuple[np.ndarray, np.ndarray]:
         pos = self.grasp_pos - self.grasp_rot[:, 2] * self.retract_m + np.array([0.0, 0.0, self.lift_m])
-        return pos, mat_to_quat(self.grasp_rot)
+        return pos, self._quat
 
     def set_mount(self, retract_m: float, lift_m: float) -> None:
         """Move the arm: `retract_m` back along the palm normal from the grasp pose, `lift_m` up."""
@@ -183,8 +202,7 @@ class SimWorld:
 
     def set_joint_targets(self, q_target: np.ndarray) -> None:
         """(A,) lead-joint targets in radians, one per simulated actuator (clipped to range)."""
-        lo, hi = self.model.actuator_ctrlrange[self._act_ids].T
-        self.data.ctrl[self._act_ids] = np.clip(q_target, lo, hi)
+        self.data.ctrl[self._act_ids] = np.minimum(np.maximum(q_target, self._ctrl_lo), self._ctrl_hi)
 
     def set_command(self, setpoint: np.ndarray, force_limit_n: np.ndarray | None = None) -> None:
         """(C,) set-points in the profile's units, (C,) force limits (N): the hand driver's view."""
@@ -199,32 +217,44 @@ class SimWorld:
     def step(self, n: int = 1) -> None:
         """Advance n physics steps; SimulationError on NaN or a runaway state."""
         m, d = self.model, self.data
-        bad = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
-        before = sum(d.warning[w].number for w in bad)
-        for _ in range(n):
-            mujoco.mj_step(m, d)
-        if sum(d.warning[w].number for w in bad) > before or not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()) or np.abs(d.qvel).max() > 1e3:
+        before = int(d.warning.number[_BAD_WARNINGS].sum())
+        mujoco.mj_step(m, d, nstep=n)
+        self._pads_at = -1.0
+        if int(d.warning.number[_BAD_WARNINGS].sum()) > before or not np.isfinite(d.qvel).all() \
+                or np.abs(d.qvel).max() > 1e3 or not np.isfinite(d.qpos).all():
             raise SimulationError(f"scene {self.obj.name} / {self.skeleton.id} / "
                                   f"{self.actuation.name}: physics blew up at t={d.time:.3f} s (NaN or runaway state)")
 
     # ---- sensors --------------------------------------------------------------------
-    def pad_forces_n(self, object_only: bool = False) -> np.ndarray:
-        """(25,) normal contact force per pad (N), unclipped: sum over the pad geom's contacts
-        (with anything, as the glove feels it; `object_only`: contacts with the object alone)."""
+    def _pads(self) -> tuple[np.ndarray, np.ndarray]:
+        """((25,) all contacts, (25,) object contacts only): one pass over the contacts per physics state."""
         d = self.data
+        if self._pads_at == d.time:
+            return self._pads_cache
         n = d.ncon
-        out = np.zeros(NUM_NODES + 1)
+        both = np.zeros((2, NUM_NODES))
         if n:
             c = d.contact
             adr = c.efc_address[:n]
             ok = adr >= 0
-            if object_only:
-                ok &= (c.geom1[:n] == self._obj_geom) | (c.geom2[:n] == self._obj_geom)
-            f = d.efc_force[adr[ok]]  # the first row of a contact is its normal force
-            g1, g2 = c.geom1[:n][ok], c.geom2[:n][ok]
-            np.add.at(out, self._pad_of_geom[g1], f)
-            np.add.at(out, self._pad_of_geom[g2], f)
-        return np.maximum(out[:NUM_NODES], 0.0)
+            if ok.any():
+                g1, g2 = c.geom1[:n][ok], c.geom2[:n][ok]
+                f = d.efc_force[adr[ok]]  # the first row of a contact is its normal force
+                obj = (g1 == self._obj_geom) | (g2 == self._obj_geom)
+                size = NUM_NODES + 1
+                p1, p2 = self._pad_of_geom[g1], self._pad_of_geom[g2]
+                both[0] = (np.bincount(p1, f, size) + np.bincount(p2, f, size))[:NUM_NODES]
+                fo = np.where(obj, f, 0.0)
+                both[1] = (np.bincount(p1, fo, size) + np.bincount(p2, fo, size))[:NUM_NODES]
+                np.maximum(both, 0.0, out=both)
+        self._pads_cache = (both[0], both[1])
+        self._pads_at = d.time
+        return self._pads_cache
+
+    def pad_forces_n(self, object_only: bool = False) -> np.ndarray:
+        """(25,) normal contact force per pad (N), unclipped: sum over the pad geom's contacts
+        (with anything, as the glove feels it; `object_only`: contacts with the object alone)."""
+        return self._pads()[1 if object_only else 0].copy()
 
     def joint_angles(self) -> tuple[np.ndarray, np.ndarray]:
         """((20,) θ rad, (20,) θ̇ rad/s) of HAND_JOINTS."""
@@ -248,12 +278,15 @@ class SimWorld:
     def glove_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(θ (25,), θ̇ (25,), h (25,), pad_valid (25,)): what the glove on this hand reads."""
         q, qd = self.joint_angles()
-        h = np.minimum(self.pad_forces_n(), PAD_FORCE_CLIP_N)
         valid = self.placement.pad_valid
-        h = np.where(valid, h, 0.0)
+        h = self.tactile_n()
         theta = np.clip(q[NODE_JOINT_INDEX], -math.pi, math.pi)
         theta_dot = np.clip(qd[NODE_JOINT_INDEX], -100.0, 100.0)
         return (theta.astype(np.float32), theta_dot.astype(np.float32), h.astype(np.float32), valid.copy())
+
+    def tactile_n(self) -> np.ndarray:
+        """(25,) what the pads read (N): clipped at saturation, 0 on invalid pads."""
+        return np.where(self.placement.pad_valid, np.minimum(self._pads()[0], PAD_FORCE_CLIP_N), 0.0)
 
     def glove_sample(self, rig: str, t_capture_ns: int, seq: int = 0) -> GloveSample:
         theta, theta_dot, h, valid = self.glove_state()

@@ -26,7 +26,7 @@ def test_scene_compiles_with_every_pad(profile, skeleton):
     m = mujoco.MjModel.from_xml_string(build_mjcf(skeleton, "bottleS", profile))
     names = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, i) for i in range(m.ngeom)}
     assert sum(n.startswith("pad:") for n in names if n) == 25
-    assert m.njnt == 21  # 20 sensed joints + the object's free joint
+    assert m.njnt == 22  # 20 sensed joints + the object's and the arm's free joints
 
 
 def test_material_mapping_is_monotonic():
@@ -113,3 +113,22 @@ def test_glove_sim_source_and_driver():
         d.send(p.closed_position, p.force_ceiling_n)
         state = d.read()
         assert state.position.shape == (6,) and np.isfinite(state.position).all()
+
+
+@pytest.mark.parametrize("obj", ["bottleS", "carambola"])  # one side grasp, one top-down grasp
+def test_scripted_demonstrator_holds_through_the_lift(obj):
+    r = run_episode(EpisodeSpec(obj, "hand-18.5cm-right", raw=False))
+    assert r.error == "" and r.success, (r.lift_m, r.slip_m)
+    assert r.lift_m >= 0.07 and r.slip_m <= 0.03
+    assert 0.0 <= r.max_pad_force_n <= 20.0
+
+
+def test_hand_moves_dynamically_with_the_arm():
+    """The hand rides a free body welded to the mocap mount: it has a real velocity on the lift
+    (a hand parented to the mocap body is teleported, and friction never drags the object up)."""
+    w = SimWorld("hand-18.5cm-right", "bottleS")
+    w.reset(retract_m=0.0)
+    w.set_mount(0.0, 0.01)
+    w.step(20)
+    palm = mujoco.mj_name2id(w.model, mujoco.mjtObj.mjOBJ_BODY, "palm")
+    assert w.data.cvel[palm][3:].any()  # the palm's linear velocity is not identically zero
