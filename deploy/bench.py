@@ -16,6 +16,7 @@ import sys
 BENCHES: dict[str, tuple[str, str]] = {
     "recorder": ("recorder.bench:main", "sustained zero-loss recording rate over Zenoh vs the bare mcap writer"),
     "inference": ("inference.bench:main", "P-Time at batch 1 and batched throughput, tk-stgn vs act"),
+    "pipeline": ("deploy.bench_pipeline:main", "glove -> target -> command over Zenoh vs a bare ping-pong"),
     "sim": ("edge.sim.bench:main", "simulator real-time factor, full episodes vs bare physics"),
 }
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 import threading
 import time
 from collections import Counter
@@ -50,7 +51,14 @@ log = logging.getLogger("glh.hand")
 Policy = Literal["model", "admittance"]
 POLICIES: tuple[str, ...] = get_args(Policy)
 #: models whose targets the controller accepts by default (inference model names; extend with --accept-model)
-DEFAULT_MODELS: tuple[str, ...] = ("tk-stgn", "t-gcn", "k-gcn", "tk-gcn", "modified-act", "replay", "synthetic")
+DEFAULT_MODELS: tuple[str, ...] = ("tk-stgn", "t-gcn", "k-gcn", "tk-gcn", "act", "modified-act", "replay",
+                                   "synthetic")
+_MODEL_ID_SUFFIX = re.compile(r"-[0-9a-f]{12}$")  # inference publishes '<model>-<12 hex of the weights>'
+
+
+def model_family(model_id: str) -> str:
+    """'tk-stgn-0123456789ab' -> 'tk-stgn'; a bare name is its own family."""
+    return _MODEL_ID_SUFFIX.sub("", model_id)
 
 
 @dataclass
@@ -113,7 +121,8 @@ class Inbox:
         if msg.rig != self.cfg.rig:
             self._drop(key, f"other rig: message for {msg.rig!r}")
             return False
-        if isinstance(msg, Target) and self.cfg.accept_models and msg.model not in self.cfg.accept_models:
+        if isinstance(msg, Target) and self.cfg.accept_models and msg.model not in self.cfg.accept_models \
+                and model_family(msg.model) not in self.cfg.accept_models:
             self._drop(key, f"unknown model: {msg.model!r} (accepted: {', '.join(self.cfg.accept_models)})")
             return False
         self.put(msg)

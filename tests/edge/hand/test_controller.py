@@ -206,3 +206,12 @@ def test_driver_error_ends_the_loop_in_the_safe_state():
 def test_config_rejects_a_watchdog_beyond_two_periods():
     with pytest.raises(ValueError, match="watchdog_periods"):
         ControllerConfig(watchdog_periods=3)
+
+
+def test_targets_from_a_served_checkpoint_are_accepted_by_model_family():
+    from edge.hand.controller import model_family
+
+    assert model_family("tk-stgn-0123456789ab") == "tk-stgn"
+    assert model_family("act-ffffffffffff") == "act"
+    assert model_family("tk-stgn") == "tk-stgn"
+    assert model_family("evil-0123") == "evil-0123"  # not a weights hash: no family to strip
