@@ -17,6 +17,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "recorder": ("recorder.bench:main", "sustained zero-loss recording rate over Zenoh vs the bare mcap writer"),
     "inference": ("inference.bench:main", "P-Time at batch 1 and batched throughput, tk-stgn vs act"),
     "pipeline": ("deploy.bench_pipeline:main", "glove -> target -> command over Zenoh vs a bare ping-pong"),
+    "view": ("viewer.bench:main", "converting a 10-minute session to Rerun vs reading the raw MCAP"),
     "sim": ("edge.sim.bench:main", "simulator real-time factor, full episodes vs bare physics"),
 }
 

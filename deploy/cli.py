@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("inference.train:main", "train TK-STGN or a comparison model from recordings"),
     "eval": ("inference.evaluate:main", "compare checkpoints on held-out episodes against repeat-last"),
     "infer": ("inference.serve:main", "the inference service: glove samples in, targets out (CUDA if present)"),
+    "view": ("viewer.cli:main", "replay a recording (.mcap / .rrd / directory) or watch live in Rerun"),
     "sim": ("edge.sim.cli:main", "the MuJoCo test bench: `glh sim demos`, `glh sim hold`, `glh sim scene`"),
     "bench": ("deploy.bench:main", "benchmarks: recorder, sim, inference, pipeline, grasp"),
 }

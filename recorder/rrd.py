@@ -14,6 +14,7 @@ timelines: `capture_time` (the message's t_capture_ns) and `receive_time`.
     <rig>/force_n/target       ĥ first horizon step         target
     <rig>/pads                 3D pads, radius/colour = h   glove/sample (positions static, per side)
     <rig>/target/steady_prob   b̂                            target
+    <rig>/latency_ms/<hop>     capture -> target, -> command target, command
     <rig>/command/setpoint     per actuator                 command
     <rig>/command/force_limit_n
     <rig>/hand/position        per actuator, read back      hand/state
@@ -23,6 +24,12 @@ timelines: `capture_time` (the message's t_capture_ns) and `receive_time`.
     <rig>/events               text log                     event, estop
     recorder/events            gaps, undecodable payloads   recorder/event
     <rig>/unknown/<key tail>   raw text of unknown keys     anything else
+
+The viewer (viewer/convert.py) adds, from the same messages:
+
+    <rig>/hand3d/measured/{pads,bones}   3D hand by forward kinematics    glove/sample
+    <rig>/hand3d/target/{pads,bones}     the model's next step, faded     target (+ the rig's bones)
+    <entity>/<finger>                    the node series split per finger
 """
 
 from __future__ import annotations
@@ -49,6 +56,13 @@ RECEIVE_TIMELINE = "receive_time"
 RECORDER_TOPIC = "recorder/event"
 RECORDER_ENTITY = "recorder/events"
 UNKNOWN_ENTITY = "{rig}/unknown/{tail}"
+#: latency of one hop (capture -> target, capture -> command), ms
+LATENCY_ENTITY = "{rig}/latency_ms/{hop}"
+#: the viewer's 3D hand (forward kinematics, viewer/hand3d.py): `pads` and `bones` under each
+HAND3D_MEASURED_ENTITY = "{rig}/hand3d/measured"
+HAND3D_TARGET_ENTITY = "{rig}/hand3d/target"
+#: per-finger split of the 25-node series (the viewer's per-finger plots)
+FINGER_ENTITY = "{entity}/{finger}"
 PAD_RADIUS_M = 0.004
 PAD_RADIUS_PER_N = 0.0006
 WARN_EVERY = 1000
@@ -86,7 +100,19 @@ def _actuators(m: Any) -> tuple[str, ...]:
     return tuple(m.actuator_names)
 
 
-#: key kind -> the columns it feeds (STYLE.md 8: one table)
+def _one(x: Any) -> np.ndarray:
+    """A scalar field as a 1-wide row: () -> (1,), and (N,) -> (N, 1) for a batch of messages."""
+    return np.expand_dims(np.asarray(x, np.float64), -1)
+
+
+def _ms(t_ns: Any, t0_ns: Any) -> np.ndarray:
+    """A hop's latency in ms, 1-wide (int64 differences first: float64 cannot hold ns epochs exactly)."""
+    return _one((np.asarray(t_ns, np.int64) - np.asarray(t0_ns, np.int64)) / 1e6)
+
+
+#: key kind -> the columns it feeds (STYLE.md 8: one table). Each `value` takes one message, or a
+#: batch of them (the viewer's column decoder: the same fields with a leading N axis) and gives
+#: the row, or the (N, ...) rows.
 ROUTES: dict[str, tuple[Column, ...]] = {
     "glove/sample": (
         Column("{rig}/angle_rad/measured", "scalars", lambda m: m.angle_rad, _nodes),
@@ -94,14 +120,17 @@ ROUTES: dict[str, tuple[Column, ...]] = {
         Column("{rig}/pads", "pads", lambda m: m.force_n),
     ),
     "target": (
-        Column("{rig}/angle_rad/target", "scalars", lambda m: m.angle_rad[0], _nodes),
-        Column("{rig}/force_n/target", "scalars", lambda m: m.force_n[0], _nodes),
-        Column("{rig}/target/steady_prob", "scalars", lambda m: np.array([m.steady_prob], np.float32),
-               lambda m: ("steady_prob",)),
+        Column("{rig}/angle_rad/target", "scalars", lambda m: m.angle_rad[..., 0, :], _nodes),
+        Column("{rig}/force_n/target", "scalars", lambda m: m.force_n[..., 0, :], _nodes),
+        Column("{rig}/target/steady_prob", "scalars", lambda m: _one(m.steady_prob), lambda m: ("steady_prob",)),
+        Column(LATENCY_ENTITY.format(rig="{rig}", hop="capture_to_target"), "scalars",
+               lambda m: _ms(m.t_infer_ns, m.t_capture_ns), lambda m: ("capture→target",)),
     ),
     "command": (
         Column("{rig}/command/setpoint", "scalars", lambda m: m.setpoint, _actuators),
         Column("{rig}/command/force_limit_n", "scalars", lambda m: m.force_limit_n, _actuators),
+        Column(LATENCY_ENTITY.format(rig="{rig}", hop="capture_to_command"), "scalars",
+               lambda m: _ms(m.t_command_ns, m.t_capture_ns), lambda m: ("capture→command",)),
     ),
     "hand/state": (
         Column("{rig}/hand/position", "scalars", lambda m: m.position, _actuators),
@@ -129,10 +158,23 @@ def route_of(key: str) -> tuple[str, str, str]:
     return (kind if kind in ROUTES else ""), k.rig, tail
 
 
-def _force_colors(force_n: np.ndarray) -> np.ndarray:
+def force_colors(force_n: np.ndarray) -> np.ndarray:
     """(N, 3) uint8: blue (0 N) -> red (20 N)."""
     x = np.clip(force_n / 20.0, 0.0, 1.0)
     return np.stack([255 * x, 80 * (1 - x), 255 * (1 - x)], axis=-1).astype(np.uint8)
+
+
+_force_colors = force_colors
+
+
+def raw_text(payload: Message | bytes) -> str:
+    """How a payload of a key the table does not know is shown: its msgpack content, else hex."""
+    if isinstance(payload, (bytes, bytearray)):
+        try:
+            return repr(msgpack.unpackb(payload, raw=False))[:512]
+        except Exception:  # noqa: BLE001 - not msgpack: show bytes
+            return payload[:96].hex()
+    return repr(payload)[:512]
 
 
 @dataclass
@@ -195,19 +237,13 @@ class RrdSink:
         """A key the table does not know: its payload as text."""
         _r, rig, tail = route_of(key)
         entity = UNKNOWN_ENTITY.format(rig=rig, tail=tail)
-        if isinstance(payload, (bytes, bytearray)):
-            try:
-                text = repr(msgpack.unpackb(payload, raw=False))
-            except Exception:  # noqa: BLE001 - not msgpack: show bytes
-                text = payload[:96].hex()
-        else:
-            text = repr(payload)
+        text = raw_text(payload)
         buf = self._buffers.get((entity, "text"))
         if buf is None:
             buf = self._buffers[(entity, "text")] = _Buffer(Column(entity, "text", str), entity)
         buf.capture_ns.append(receive_ns)
         buf.receive_ns.append(receive_ns)
-        buf.values.append((text[:512], "DEBUG"))
+        buf.values.append((text, "DEBUG"))
         self.rows += 1
 
     def skip(self, key: str, reason: str) -> None:
