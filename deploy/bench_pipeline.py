@@ -75,6 +75,25 @@ def _client(endpoint: str) -> argparse.Namespace:
     return zenoh_args("client", connect=[endpoint], no_multicast=True)
 
 
+def _wait_infer_ready(z, timeout_s: float = 120.0) -> None:
+    """Feed a warm-up rig until `glh infer` answers it (model loaded, subscribed, routes up)."""
+    rig = "warmup"
+    answered = threading.Event()
+    sub = z.declare_subscriber(keys.target(rig), lambda s: answered.set())
+    pub = z.declare_publisher(keys.glove_sample(rig))
+    s = GloveSample.example(rig)
+    t_end = time.monotonic() + timeout_s
+    while not answered.is_set():
+        if time.monotonic() > t_end:
+            raise RuntimeError(f"glh infer did not answer within {timeout_s:.0f} s")
+        s.t_capture_ns = time.time_ns()
+        pub.put(codec.encode(s))
+        s.seq += 1
+        answered.wait(0.02)
+    sub.undeclare()
+    pub.undeclare()
+
+
 # -- 1. bare ping-pong ------------------------------------------------------------------------
 def echo_main(endpoint: str) -> int:
     """Child: echo every ping payload back on the pong key until stdin closes."""
@@ -153,7 +172,7 @@ def bench_pipeline(endpoint: str, checkpoint: Path, samples: int, rate_hz: float
         try:
             if not hand_up.wait(60):
                 raise RuntimeError("the hand-controller did not come up")
-            time.sleep(1.0)  # let `glh infer` finish loading its model (it has no readiness signal)
+            _wait_infer_ready(z)
             glove = _glh("glove", "--source", "synthetic", "--rig", rig, "--rate", str(rate_hz), "--no-raw",
                          "--max-samples", str(samples + int(rate_hz * 2)), *zflags)
             # done when enough commands arrived, or the glove finished and the pipeline went quiet
@@ -208,6 +227,8 @@ def bench_load(endpoint: str, checkpoint: Path, rigs: int, seconds: float) -> di
 
     def on_target(s) -> None:
         t = codec.decode(s.payload.to_bytes(), str(s.key_expr), expect=Target)
+        if t.rig == "warmup":
+            return
         with lock:
             lat.append((time.time_ns() - t.t_capture_ns) / 1e6)
 
@@ -220,7 +241,7 @@ def bench_load(endpoint: str, checkpoint: Path, rigs: int, seconds: float) -> di
                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         try:
             assert pub.stdout and pub.stdout.readline().strip() == "READY", "load publisher did not start"
-            time.sleep(1.5)  # let `glh infer` load its model
+            _wait_infer_ready(z)
             pub.stdin.write("go\n")  # type: ignore[union-attr]
             pub.stdin.flush()  # type: ignore[union-attr]
             sent = int(pub.stdout.readline().split()[1])
