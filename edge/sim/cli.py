@@ -3,11 +3,14 @@
     glh sim demos --objects seen --grasps 30 --demonstrators hand-15.5cm-left,hand-18.5cm-right --out demos/
     glh sim hold --objects seen --grasps 20
     glh sim scene --object bottleS --skeleton hand-15.5cm-left --profile inspire-right > scene.xml
+    glh sim world --rig demo --profile sim --objects seen --lockstep
     python -m edge.sim.materials
 
 `demos` records scripted demonstrations (MCAP, one file per demonstrator);
 `hold` prints how often the scripted demonstrator holds each object through
-the lift; `scene` prints the generated MJCF (open it in MuJoCo's viewer).
+the lift; `scene` prints the generated MJCF (open it in MuJoCo's viewer);
+`world` runs the physics as a Zenoh process (edge.sim.world_service: glove
+samples out, hand-controller commands in, real time or --lockstep).
 """
 
 from __future__ import annotations
@@ -53,6 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--no-raw", action="store_true", help="do not record raw tactile frames")
         else:
             s.add_argument("--json", type=Path, help="also write the figures as flat JSON")
+    from edge.sim.world_service import add_arguments
+    add_arguments(sub.add_parser("world", help="the physics over Zenoh: glove/sample out, command in"))
     s = sub.add_parser("scene", help="print the generated MJCF")
     s.add_argument("--object", default="bottleS")
     s.add_argument("--skeleton", default="hand-18.5cm-right")
@@ -65,6 +70,21 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if a.cmd == "scene":
             print(build_mjcf(a.skeleton, a.object, a.profile))
+            return 0
+        if a.cmd == "world":
+            import logging
+
+            from edge.sim.world_service import config_from_args, run
+            from protocol.shutdown import stop_on_signals
+            logging.basicConfig(level=logging.DEBUG if a.verbose else logging.INFO, format="%(name)s: %(message)s")
+            try:
+                st = run(config_from_args(a, _objects(a.objects)), a, stop_on_signals())
+            except TimeoutError as e:
+                print(e, file=sys.stderr)
+                return 3
+            held = sum(e["success"] == "true" for e in st.episodes)
+            print(f"glh sim world: {len(st.episodes)} episodes ({held} held), {st.periods} periods, "
+                  f"{st.commands} commands, {st.late} late, rejected {st.rejected or 0}", file=sys.stderr)
             return 0
         if a.grasps < 1:
             raise SystemExit("glh sim: --grasps must be at least 1")

@@ -16,7 +16,7 @@ The grip force is what the object needs, not more: total finger normal force
 F = 3·m·g/μ + 2 N (a safety factor of 3 on the friction the object's material
 gives; clipped to 3..14 N), split index 30 %, middle 30 %, ring 22 %, pinky
 18 %, and the thumb opposes with 0.6·F. Attempts vary like a person's:
-closing speed ±10 %, final posture ±5 %, force ±10 %, wrist ±0.05 rad.
+closing speed ±10 %, final posture ±5 %, force ±10 %, wrist ±0.05 rad about straight.
 """
 
 from __future__ import annotations
@@ -40,6 +40,9 @@ FORCE_SHARE = {"Index": 0.30, "Middle": 0.30, "Ring": 0.22, "Pinky": 0.18}
 THUMB_SHARE = 0.35
 INTEGRAL_GAIN = 0.08  # closure per N per s
 FORCE_FILTER_S = 0.02
+#: the wrist's flexion, drawn per attempt, about the straight wrist: a wrist flexed 0.05-0.1 rad toward the
+#: object moves the metacarpals ~8 mm into it, past the 4 mm approach gap, and knocked light tall objects over
+WRIST_RANGE_RAD = (-0.05, 0.05)
 TOPDOWN_THUMB_OPEN = 0.3  # rad, thumb flexion while it swings into opposition over the table
 #: (open, fist) joint angles per joint kind and grasp mode; thumb abduction is held once opposed
 FIST = {
@@ -81,12 +84,12 @@ class Variation:
     speed: float = 1.0
     posture: float = 1.0
     force: float = 1.0
-    wrist_rad: float = 0.05
+    wrist_rad: float = 0.0
 
     @classmethod
     def draw(cls, rng: np.random.Generator) -> Variation:
         return cls(float(rng.uniform(0.9, 1.1)), float(rng.uniform(0.95, 1.05)), float(rng.uniform(0.9, 1.1)),
-                   float(rng.uniform(0.0, 0.1)))
+                   float(rng.uniform(*WRIST_RANGE_RAD)))
 
 
 class ScriptedDemonstrator:

@@ -23,8 +23,13 @@ from typing import Iterator
 
 from tqdm import tqdm
 
-from edge.sim.episode import EpisodeResult, EpisodeSpec, run_episode
+from edge.sim.episode import T0_NS, EpisodeResult, EpisodeSpec, run_episode
 from edge.sim.world import Randomization
+
+
+#: episode n starts at T0_NS + n * EPISODE_SPACING_NS: episodes of one file never share capture times
+#: (they all started at T0_NS once, and Recording.load_episode(i) then took every episode's samples: (600, 25, 4))
+EPISODE_SPACING_NS = 12_000_000_000
 
 
 def specs(objects: list[str], demonstrators: list[str], grasps: int, seed: int, raw: bool,
@@ -33,7 +38,8 @@ def specs(objects: list[str], demonstrators: list[str], grasps: int, seed: int, 
     for sk in demonstrators:
         for obj in objects:
             for g in range(grasps):
-                out.append(EpisodeSpec(obj, sk, seed, len(out), raw=raw, randomization=rnd))
+                out.append(EpisodeSpec(obj, sk, seed, len(out), raw=raw, randomization=rnd,
+                                       t0_ns=T0_NS + len(out) * EPISODE_SPACING_NS))
     return out
 
 

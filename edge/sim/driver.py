@@ -10,14 +10,20 @@ torque ceiling) and, unless `options["lockstep"]` is False, advances the
 physics by one control period (`options["period_s"]`, 1/15 s): the world
 moves when the command for the last sample arrives. `read` returns positions
 in profile units and the summed pad force of each actuator's finger.
-Over Zenoh (`glh sim world`) is not built yet; see edge/sim/README.md.
+
+Remote (`glh hand --driver sim --port zenoh://`, or `options["remote"]`): the
+world is a separate `glh sim world` process that takes `glh/<rig>/command`
+straight off the wire (the hand-controller publishes every command it sends),
+so `send` only records the set-point and `read` returns it with no force
+measured (status STATUS_UNMEASURED): the controller then uses the glove's pad
+forces, which the world publishes in its GloveSamples.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from edge.hand.driver import DriverState, HandDriver
+from edge.hand.driver import STATUS_UNMEASURED, DriverState, HandDriver
 from edge.sim.world import SimulationError, SimWorld
 from protocol.errors import DriverError
 from protocol.topology import FINGERS, NODE_INDEX
@@ -30,9 +36,16 @@ class SimHandDriver(HandDriver):
     def __init__(self, profile, config=None):
         super().__init__(profile, config)
         self.world: SimWorld | None = None
+        self.remote = bool(self.config.options.get("remote")) or str(self.config.port or "").startswith("zenoh")
+        if self.remote:
+            self.measures_force = False  # the controller reads the glove's pads (instance attribute)
+        self._remote_open = False
 
     def open(self) -> None:
         opts = self.config.options
+        if self.remote:
+            self._remote_open = True
+            return
         self.world = opts.get("world") or SimWorld(opts.get("skeleton", f"hand-18.5cm-{self.profile.side}"),
                                                    opts.get("object", "bottleS"), self.profile.name)
         if "world" not in opts:
@@ -41,9 +54,15 @@ class SimHandDriver(HandDriver):
         self._lockstep = bool(opts.get("lockstep", True))
 
     def close(self) -> None:
+        self._remote_open = False
         self.world = None if "world" not in self.config.options else self.world
 
     def send(self, setpoint: np.ndarray, force_limit_n: np.ndarray) -> None:
+        if self.remote:
+            if not self._remote_open:
+                raise DriverError("sim: send() before open()")
+            self.checked(setpoint, force_limit_n)  # the world applies the published command
+            return
         if self.world is None:
             raise DriverError("sim: send() before open()")
         sp, fl = self.checked(setpoint, force_limit_n)
@@ -55,6 +74,13 @@ class SimHandDriver(HandDriver):
                 raise DriverError(f"sim: {e}") from None
 
     def read(self) -> DriverState:
+        n = self.profile.num_actuators
+        if self.remote:
+            if not self._remote_open:
+                raise DriverError("sim: read() before open()")
+            pos = self.last_setpoint if self.last_setpoint is not None else self.profile.open_position
+            return DriverState(self.now_ns(), np.array(pos, np.float64), np.zeros(n), (STATUS_UNMEASURED,) * n,
+                               (0,) * n)
         if self.world is None:
             raise DriverError("sim: read() before open()")
         act = self.world.actuation
@@ -62,5 +88,4 @@ class SimHandDriver(HandDriver):
         h = self.world.pad_forces_n()
         force = np.array([h[[NODE_INDEX[n] for n in FINGERS.get(a.finger, ())]].sum() if a.finger in FINGERS else 0.0
                           for a in self.profile.actuators])
-        n = self.profile.num_actuators
         return DriverState(self.now_ns(), pos, np.clip(force, 0.0, 200.0), (0,) * n, (0,) * n)

@@ -30,11 +30,14 @@ from protocol.errors import SimulationError
 from protocol.messages import FORCE_MAX_N, GloveSample
 from protocol.topology import HAND_JOINTS, NODE_JOINT_INDEX, NODE_NAMES, NUM_NODES
 
-APPROACH_GAP_M = 0.004
+APPROACH_GAP_M = 0.004  # palm-to-object gap at the grasp pose
 #: top-down: where the object's centre sits in the hand (18.5 cm hand, m; y is added to the radius), a pinch
 #: between the thumb tip and the index/middle tips near the object's equator (tuned on carambola; see README)
 TOPDOWN_CENTER = (0.025, 0.055, 0.04)
-TOPDOWN_CENTER_LARGE = (0.03, 0.045, 0.055)  # objects of 76 mm and more (pitaya): deeper in the hand  # palm-to-object gap at the grasp pose
+TOPDOWN_CENTER_LARGE = (0.04, 0.045, 0.055)  # objects of 76 mm and more (pitaya): deeper in the hand, toward the thumb
+#: small balls (football): 2 cm further toward the thumb, so the curled thumb's pad closes the cage on the
+#: wrist side; at (0.025, ...) the closing fingers rolled a light ball out toward the wrist, past the thumb
+TOPDOWN_CENTER_BALL = (0.045, 0.055, 0.04)
 RETRACT_M = 0.06  # how far back the hand waits before the approach
 LIFT_M = 0.10  # the lift of paper §IV ("to a specified height")
 PAD_FORCE_CLIP_N = 25.0
@@ -118,7 +121,8 @@ class SimWorld:
         s, o = self.geometry.scale, self.obj
         r = o.diameter_m / 2
         if o.grasp_mode == "top-down":  # a pinch at the object's equator, between thumb tip and finger tips
-            x, y, z = TOPDOWN_CENTER_LARGE if r >= 0.038 else TOPDOWN_CENTER
+            x, y, z = TOPDOWN_CENTER_LARGE if r >= 0.038 else (
+                TOPDOWN_CENTER_BALL if o.shape == "spheroidal" else TOPDOWN_CENTER)
             return self.geometry.pos((x * s, y * s + r, max(z * s, PALM_HALF_Z + APPROACH_GAP_M + r)))
         # clear of the opposed thumb (its base at y = THUMB_BASE[1]), never beyond the middle of the palm
         y = max(0.062 * s, (THUMB_BASE[1] + FINGER_R["Thumb"]) * s + 0.007 + r)

@@ -1,0 +1,266 @@
+"""`glh sim world`: the process that owns the physics and speaks Zenoh (glove samples out, commands in).
+
+    glh sim world --rig demo --profile sim --objects seen --lockstep
+    glh sim world --rig demo --profile inspire-right --objects bottleS,football --rate 15
+    glh hand --rig demo --profile sim --driver ideal --policy admittance      # closes the loop
+    glh hand --rig demo --profile sim --driver sim --port zenoh://            # the same, named as the sim hand
+
+One SimWorld per object (robotic hand actuated like `--profile`, the glove's
+skeleton `hand-18.5cm-<side>` worn on it). Each control period (1/--rate s of
+simulated time) the world publishes `glh/<rig>/glove/sample` (GloveSample,
+t_capture_ns = wall clock), one `glh/<rig>/glove/raw/tactile` frame
+(RawTactileFrame, unless --no-raw), and takes the newest `glh/<rig>/command`
+(protocol.messages.Command, from the hand-controller: set-points in the
+profile's units, force limits) into the actuators, then advances the physics
+by one period. The world moves the arm (scripted approach 1-1.8 s, lift at
+5 s, as edge.sim.demonstrator); the hand-controller closes the fingers.
+
+* real time (default): one period per 1/--rate s of wall time; a missing
+  command leaves the actuators where they were.
+* `--lockstep`: the world advances only when the command whose t_capture_ns
+  is the last sample's arrives (bounded by --command-timeout; a timeout is
+  counted and the period runs on the previous command). Until the first
+  command, the current state is re-published every 0.5 s (the
+  hand-controller may still be starting), for at most --start-timeout s.
+
+Episodes: `--episodes N` (default: one per object) cycle over --objects; each
+emits `start` (object, grasp_mode, profile, source=sim-world), `phase` and
+`stop` (object, success, lift_m) on `glh/<rig>/event`. Success is the
+demonstrator's criterion (edge.sim.episode). The hand-controller is not
+reset between episodes: it reopens on its own policy (or the watchdog).
+Liveliness token `glh/<rig>/alive/sim`. A physics blow-up ends the episode
+as failed (`error` label) and the world goes on with the next one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from edge.sim.demonstrator import LIFT_DURATION_S, LIFT_START_S, minimum_jerk, phase_at
+from edge.sim.episode import DROP_M
+from edge.sim.world import LIFT_M, RETRACT_M, Randomization, SimulationError, SimWorld
+from protocol import codec, keys
+from protocol.errors import DecodeError
+from protocol.messages import Command, Event, Message, RawTactileFrame
+
+log = logging.getLogger("glh.sim.world")
+RESEND_S = 0.5
+
+
+@dataclass
+class WorldConfig:
+    rig: str = "sim"
+    profile: str = "sim"  # the robotic hand the hand-controller commands
+    skeleton: str | None = None  # the glove's skeleton; None: hand-18.5cm-<profile side>
+    objects: list[str] = field(default_factory=lambda: ["bottleS"])
+    episodes: int | None = None  # None: one per object
+    episode_s: float = 10.0
+    rate_hz: float = 15.0
+    lockstep: bool = False
+    command_timeout_s: float = 2.0
+    start_timeout_s: float = 60.0
+    raw: bool = True
+    seed: int = 0
+    randomization: Randomization = Randomization()
+
+
+@dataclass
+class WorldStats:
+    periods: int = 0
+    commands: int = 0  # commands applied
+    rejected: dict[str, int] = field(default_factory=dict)  # reason -> count
+    late: int = 0  # lockstep periods that timed out waiting
+    episodes: list[dict[str, str]] = field(default_factory=list)  # stop labels
+
+
+class _Commands:
+    """The newest command, and a condition to wait for the one of a given capture time."""
+
+    def __init__(self, names: tuple[str, ...], stats: WorldStats):
+        self.cond = threading.Condition()
+        self.names, self.stats = names, stats
+        self.latest: Command | None = None
+        self.captures: set[int] = set()
+
+    def offer(self, key: str, payload: bytes) -> None:
+        try:
+            cmd = codec.decode(payload, key, Command)
+        except DecodeError as e:
+            self._reject(f"decode: {e}")
+            return
+        if tuple(cmd.actuator_names) != self.names:
+            self._reject(f"actuators {','.join(cmd.actuator_names)} != {','.join(self.names)}")
+            return
+        with self.cond:
+            self.latest = cmd
+            self.captures.add(cmd.t_capture_ns)
+            self.cond.notify_all()
+
+    def _reject(self, reason: str) -> None:
+        with self.cond:
+            if reason not in self.stats.rejected:
+                log.warning("command dropped: %s", reason)
+            self.stats.rejected[reason] = self.stats.rejected.get(reason, 0) + 1
+
+    def wait_for(self, t_capture_ns: int, timeout_s: float) -> bool:
+        end = time.monotonic() + timeout_s
+        with self.cond:
+            while t_capture_ns not in self.captures:
+                left = end - time.monotonic()
+                if left <= 0:
+                    return False
+                self.cond.wait(left)
+            self.captures.clear()
+            return True
+
+
+def _arm(t: float) -> tuple[float, float]:
+    """(retract_m, lift_m) of the scripted arm at episode time t (s)."""
+    return RETRACT_M * (1.0 - minimum_jerk((t - 1.0) / 0.8)), LIFT_M * minimum_jerk((t - LIFT_START_S) / LIFT_DURATION_S)
+
+
+def run(cfg: WorldConfig, zargs: argparse.Namespace, stop: threading.Event | None = None) -> WorldStats:
+    import zenoh
+
+    from edge.sim.actuation import actuation
+    from protocol.zenoh_args import open_session
+
+    stop = stop or threading.Event()
+    act = actuation(cfg.profile)
+    side = "left" if cfg.profile.endswith("left") else "right"
+    skeleton = cfg.skeleton or f"hand-18.5cm-{side}"
+    worlds = {o: SimWorld(skeleton, o, act) for o in dict.fromkeys(cfg.objects)}  # bad names fail here
+    stats = WorldStats()
+    cmds = _Commands(tuple(act.names), stats)
+    seqs: dict[str, int] = {}
+    rig = cfg.rig
+    n_episodes = cfg.episodes if cfg.episodes is not None else len(cfg.objects)
+    period = 1.0 / cfg.rate_hz
+    with open_session(zargs) as session:
+        pubs = {k: session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+                for k in (keys.glove_sample(rig), keys.glove_raw(rig, "tactile"), keys.event(rig))}
+
+        def emit(msg: Message) -> None:
+            key = codec.key_for(msg)
+            msg.seq = seqs.get(key, 0)  # type: ignore[attr-defined]
+            seqs[key] = msg.seq + 1  # type: ignore[attr-defined]
+            pubs[key].put(codec.encode(msg))
+
+        sub = session.declare_subscriber(keys.command(rig), lambda s: cmds.offer(str(s.key_expr), s.payload.to_bytes()))
+        token = session.liveliness().declare_token(keys.alive(rig, "sim"))
+        board_seq = 0
+        first = True
+        try:
+            for ep in range(n_episodes):
+                if stop.is_set():
+                    break
+                obj = cfg.objects[ep % len(cfg.objects)]
+                w = worlds[obj]
+                w.reset(np.random.default_rng([cfg.seed, ep]), cfg.randomization)
+                emit(Event(rig, 0, time.time_ns(), "start", ep, {
+                    "object": obj, "grasp_mode": w.obj.grasp_mode, "profile": act.name, "source": "sim-world",
+                    "skeleton": w.skeleton.id, "mode": "lockstep" if cfg.lockstep else "realtime"}))
+                z0 = float(w.object_pos()[2])
+                in_hand_at_lift = None
+                phase, error = None, ""
+                n_periods = int(round(cfg.episode_s * cfg.rate_hz))
+                steps_done = 0
+                t_next = time.monotonic()
+                for k in range(n_periods):
+                    if stop.is_set():
+                        break
+                    t = k * period
+                    if phase_at(t) != phase:
+                        phase = phase_at(t)
+                        emit(Event(rig, 0, time.time_ns(), "phase", ep, {"phase": phase, "object": obj}))
+                    if in_hand_at_lift is None and t >= LIFT_START_S:
+                        in_hand_at_lift = w.object_in_palm()
+                    w.set_mount(*_arm(t))
+                    # publish this period's sample (lock-step: again until the hand-controller answers)
+                    t_start_wait = time.monotonic()
+                    while True:
+                        t_cap = time.time_ns()
+                        emit(w.glove_sample(rig, t_cap))
+                        if cfg.raw:
+                            counts = np.round(np.minimum(w.tactile_n(), 20.0) * (65535.0 / 20.0)).astype(np.float32)
+                            emit(RawTactileFrame(rig, 0, t_cap, 0x51, board_seq, counts, counts / 65535.0 * 20.0))
+                            board_seq = (board_seq + 1) & 0xFFFF
+                        if not cfg.lockstep:
+                            break
+                        if cmds.wait_for(t_cap, RESEND_S if first else cfg.command_timeout_s):
+                            first = False
+                            break
+                        if not first:
+                            stats.late += 1
+                            break
+                        if stop.is_set() or time.monotonic() - t_start_wait > cfg.start_timeout_s:
+                            raise TimeoutError(f"glh sim world: no command on {keys.command(rig)} within "
+                                               f"{cfg.start_timeout_s:.0f} s (is `glh hand --rig {rig}` running?)")
+                    with cmds.cond:
+                        cmd = cmds.latest
+                    if cmd is not None:
+                        w.set_command(np.asarray(cmd.setpoint, np.float64), np.asarray(cmd.force_limit_n, np.float64))
+                        stats.commands += 1
+                    n = int(round((k + 1) * period / w.dt)) - steps_done  # 26 or 27 steps at 15 Hz
+                    try:
+                        w.step(n)
+                    except SimulationError as e:
+                        error = str(e)
+                        log.error("%s", e)
+                        break
+                    steps_done += n
+                    stats.periods += 1
+                    if not cfg.lockstep:
+                        t_next += period
+                        time.sleep(max(0.0, t_next - time.monotonic()))
+                lift = float(w.object_pos()[2]) - z0
+                slip = float(np.linalg.norm(w.object_in_palm() - in_hand_at_lift)) if in_hand_at_lift is not None \
+                    else 1.0
+                ok = not error and lift >= 0.7 * LIFT_M and slip <= DROP_M
+                labels = {"object": obj, "success": str(ok).lower(), "lift_m": f"{lift:.3f}"}
+                if error:
+                    labels["error"] = error[:200]
+                emit(Event(rig, 0, time.time_ns(), "stop", ep, labels))
+                stats.episodes.append(labels)
+                log.info("episode %d %s: success=%s lift=%.3f m slip=%.3f m", ep, obj, ok, lift, slip)
+        finally:
+            sub.undeclare()
+            token.undeclare()
+            for p in pubs.values():
+                p.undeclare()
+    return stats
+
+
+def add_arguments(s: argparse.ArgumentParser) -> None:
+    from protocol.zenoh_args import add_zenoh_args
+
+    s.add_argument("--rig", default="sim", help="rig name in the keys (default: sim)")
+    s.add_argument("--profile", default="sim", help="hand profile the hand-controller commands (default: sim)")
+    s.add_argument("--skeleton", default=None, help="glove skeleton (default: hand-18.5cm-<profile side>)")
+    s.add_argument("--objects", default="bottleS", help="seen | unseen | all | name,name (default: bottleS)")
+    s.add_argument("--episodes", type=int, default=None, help="episodes to run (default: one per object)")
+    s.add_argument("--episode-s", type=float, default=10.0, help="episode length, simulated s (default: 10)")
+    s.add_argument("--rate", type=float, default=15.0, help="control rate Hz = glove sample rate (default: 15)")
+    s.add_argument("--lockstep", action="store_true", help="advance when the command for the last sample arrives")
+    s.add_argument("--command-timeout", type=float, default=2.0, help="lock-step wait per period, s (default: 2)")
+    s.add_argument("--start-timeout", type=float, default=60.0, help="lock-step wait for the first command, s")
+    s.add_argument("--no-raw", action="store_true", help="do not publish raw tactile frames")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--randomize", action="store_true", help="paper §V-E randomised settings")
+    add_zenoh_args(s)
+    s.add_argument("-v", "--verbose", action="store_true")
+
+
+def config_from_args(a: argparse.Namespace, objects: list[str]) -> WorldConfig:
+    if a.rate <= 0:
+        raise SystemExit("glh sim world: --rate must be > 0")
+    return WorldConfig(rig=a.rig, profile=a.profile, skeleton=a.skeleton, objects=objects, episodes=a.episodes,
+                       episode_s=a.episode_s, rate_hz=a.rate, lockstep=a.lockstep, command_timeout_s=a.command_timeout,
+                       start_timeout_s=a.start_timeout, raw=not a.no_raw, seed=a.seed,
+                       randomization=Randomization.paper() if a.randomize else Randomization())

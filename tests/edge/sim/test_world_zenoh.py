@@ -1,0 +1,53 @@
+"""`glh sim world` over Zenoh on loopback: world + `glh hand --driver sim --port zenoh://` close the loop in lock-step."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+from tests.helpers import free_port, glh, stop, unique_rig
+
+zenoh = pytest.importorskip("zenoh")
+
+
+def test_world_and_hand_close_the_loop_in_lockstep():
+    from protocol import codec, keys
+    from protocol.messages import Command, Event
+    from protocol.zenoh_args import open_session, zenoh_args
+
+    rig, ep = unique_rig("w"), f"tcp/127.0.0.1:{free_port()}"
+    events: list[Event] = []
+    commands: list[Command] = []
+    done = threading.Event()
+
+    def on_event(s):
+        ev = codec.decode(s.payload.to_bytes(), str(s.key_expr), Event)
+        events.append(ev)
+        if ev.kind == "stop" and "object" in ev.labels:
+            done.set()
+
+    with open_session(zenoh_args("peer", listen=[ep], no_multicast=True)) as session:
+        session.declare_subscriber(keys.event(rig), on_event)
+        session.declare_subscriber(keys.command(rig), lambda s: commands.append(
+            codec.decode(s.payload.to_bytes(), str(s.key_expr), Command)))
+        zf = ["--no-multicast", "--connect", ep]
+        world = glh("sim", "world", "--rig", rig, "--profile", "sim", "--objects", "carambola", "--lockstep",
+                    "--episode-s", "2", "--start-timeout", "30", "--no-raw", *zf)
+        hand = glh("hand", "--rig", rig, "--profile", "sim", "--driver", "sim", "--port", "zenoh://",
+                   "--policy", "admittance", "--duration", "40", *zf)
+        try:
+            assert done.wait(45), (stop(world, 1), stop(hand, 1))
+            w_out, w_err = stop(world, 15)
+            assert world.returncode == 0, w_err
+        finally:
+            for p in (world, hand):
+                if p.poll() is None:
+                    p.terminate()
+                stop(p, 10)
+    kinds = [e.kind for e in events if e.labels.get("object") == "carambola"]
+    assert kinds[0] == "start" and kinds[-1] == "stop" and "phase" in kinds
+    stops = [e for e in events if e.kind == "stop" and "object" in e.labels]
+    assert stops[0].labels["success"] in ("true", "false")
+    assert "30 periods, 30 commands, 0 late" in w_err  # 2 s at 15 Hz, every period on its own command
+    assert sum(not c.safe for c in commands) >= 29
