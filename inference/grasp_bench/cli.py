@@ -1,0 +1,182 @@
+"""`glh bench grasp`: the paper's grasp experiments (§V) on the simulated bench, from recordings.
+
+Every attempt runs in-process and lock-step (SimWorld + model predictor +
+HandController + SimHandDriver, no Zenoh), in parallel worker processes,
+deterministic per --seed; each is recorded (one MCAP per table row under
+OUT/recordings/, the recorder's format: replay any attempt with the viewer)
+and the metrics (recorder.metrics) are computed from those recordings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import shlex
+import sys
+import time
+from pathlib import Path
+
+from inference.grasp_bench import presets as P
+from inference.grasp_bench.runner import APPROACHES, LEARNED, SETTINGS, AttemptSpec, default_jobs, run_all
+
+EXAMPLES = """examples:
+  glh bench grasp --preset table3 --json table3.json            # paper Table 3 (trains what it needs)
+  glh bench grasp --preset robustness --out reports/robustness
+  glh bench grasp --preset table3 --quick                        # CI smoke test, < 3 min
+  glh bench grasp --approach human,admittance --objects seen --attempts 15
+  glh bench grasp --approach tk-stgn,act --checkpoint tk-stgn.pt --checkpoint act=act.pt \\
+      --objects bottleS,bottleP --setting invalid-pads --hand ti5-right
+presets: table3, table4, robustness, hands, dataset-growth (see inference/grasp_bench/presets.py)
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="glh bench grasp", description=__doc__.split("\n\n")[0].strip("`"),
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EXAMPLES)
+    p.add_argument("--preset", choices=("table3", "table4", "robustness", "hands", "dataset-growth"))
+    p.add_argument("--approach", default="human,tk-stgn,admittance",
+                   help=f"comma list of {', '.join(APPROACHES)} (without --preset; default: %(default)s)")
+    p.add_argument("--objects", default="seen", help="seen | unseen | all | ten | NAME[,NAME…] (without --preset)")
+    p.add_argument("--attempts", type=int, default=15, help="attempts per object (default: %(default)s)")
+    p.add_argument("--setting", choices=SETTINGS, default="baseline", help="randomised setting (without --preset)")
+    p.add_argument("--hand", default="inspire-left", help="robot hand profile (default: %(default)s)")
+    p.add_argument("--checkpoint", action="append", default=[], metavar="[APPROACH=]FILE",
+                   help="use this checkpoint instead of training (the approach is read from the file when omitted)")
+    p.add_argument("--seed", type=int, default=0, help="seed of every attempt and of training (default: 0)")
+    p.add_argument("--jobs", type=int, default=default_jobs(), help="worker processes (default: the cores)")
+    p.add_argument("--out", default=None, metavar="DIR", help="report directory (default: grasp-report/<preset>)")
+    p.add_argument("--cache-dir", default=None, metavar="DIR",
+                   help="demonstrations and trained checkpoints (default: grasp-report/cache)")
+    p.add_argument("--train-grasps", type=int, default=None, help="demonstrations per demonstrator and object (10)")
+    p.add_argument("--train-epochs", type=int, default=None, help="training epochs (15)")
+    p.add_argument("--select", type=int, default=5, help="successful attempts per object for the FEMs (S=5)")
+    p.add_argument("--backend", choices=("torch", "onnx", "auto"), default="torch", help="model predictor backend")
+    p.add_argument("--quick", action="store_true", help="2 objects, 2 attempts, tiny training: CI smoke test")
+    p.add_argument("--json", default=None, metavar="FILE", help="also write the figures as flat JSON")
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def _safe(label: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.+-]", "--", label)
+
+
+def parse_checkpoints(items: list[str]) -> dict[str, str]:
+    out = {}
+    for it in items:
+        if "=" in it:
+            a, path = it.split("=", 1)
+        else:
+            from inference.checkpoint import load_checkpoint
+
+            a, path = load_checkpoint(it)["config"]["model"], it
+        if a not in LEARNED:
+            raise ValueError(f"--checkpoint {it}: approach {a!r} is not a learned approach ({', '.join(LEARNED)})")
+        out[a] = path
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    argv_s = sys.argv[1:] if argv is None else argv
+    command = "glh bench grasp " + " ".join(shlex.quote(a) for a in argv_s)
+    t_start = time.perf_counter()
+    try:
+        if args.preset:
+            plan = P.preset(args.preset, args.attempts, args.quick)
+            if args.hand != "inspire-left":
+                plan.cells = [P.Cell(c.approach, c.setting, args.hand if c.hand == "inspire-left" else c.hand,
+                                     c.train_objects, c.row) for c in plan.cells]
+        else:
+            approaches = [a.strip() for a in args.approach.split(",") if a.strip()]
+            bad = [a for a in approaches if a not in APPROACHES]
+            if bad:
+                raise ValueError(f"--approach {', '.join(bad)}: use {', '.join(APPROACHES)}")
+            plan = P.Plan("custom", [P.Cell(a, args.setting, args.hand) for a in approaches],
+                          P.resolve_objects(args.objects), args.attempts)
+            if args.quick:
+                plan.objects, plan.attempts = plan.objects[:2], min(plan.attempts, 2)
+                plan.notes.append("--quick: a smoke test, not a measurement")
+            plan.fig_objects = tuple(o for o in ("pitaya", "bottleP") if o in plan.objects) or plan.objects[:2]
+        if args.attempts < 1:
+            raise ValueError("--attempts must be at least 1")
+        given = parse_checkpoints(args.checkpoint)
+        out = Path(args.out or f"grasp-report/{plan.name}{'-quick' if args.quick else ''}")
+        cache = Path(args.cache_dir or "grasp-report/cache")
+        ts = P.TrainSpec.quick() if args.quick else P.TrainSpec()
+        ts = P.TrainSpec(args.train_grasps or ts.grasps, args.train_epochs or ts.epochs, args.seed, ts.demonstrators)
+        # checkpoints: given, or trained on demonstrations of the (seen) training objects
+        ckpt: dict[tuple[str, tuple[str, ...]], str] = {}
+        for c in plan.cells:
+            if c.approach in LEARNED and (c.approach, c.train_objects) not in ckpt:
+                if c.approach in given and c.train_objects == P.SEEN:
+                    ckpt[(c.approach, c.train_objects)] = given[c.approach]
+                else:
+                    ckpt[(c.approach, c.train_objects)] = str(P.ensure_checkpoint(
+                        c.approach, cache, c.train_objects, ts, args.jobs, not args.no_progress))
+        todo: list[AttemptSpec] = []
+        for c in plan.cells:
+            n = 0
+            for obj in plan.objects:
+                for k in range(plan.attempts):
+                    todo.append(AttemptSpec(c.approach, obj, k, args.seed, c.setting, c.hand,
+                                            ckpt.get((c.approach, c.train_objects), ""), c.label, n, args.backend))
+                    n += 1
+    except (ValueError, OSError) as e:
+        print(f"glh bench grasp: {e}", file=sys.stderr)
+        return 2
+    from protocol.errors import GlhError  # noqa: F401 - CheckpointError / DatasetError are GlhErrors
+
+    from protocol import codec
+    from protocol.messages import Event
+    from recorder import metrics as M
+    from recorder.writer import SessionWriter
+    from inference.grasp_bench import report as R
+
+    rec_dir = out / "recordings"
+    rec_dir.mkdir(parents=True, exist_ok=True)
+    files = {c.label: rec_dir / f"{_safe(c.label)}.mcap" for c in plan.cells}
+    writers = {}
+    errors = 0
+    t_run = time.perf_counter()
+    try:
+        for lab, f in files.items():
+            writers[lab] = SessionWriter(f, metadata={"source": "glh bench grasp", "row": lab, "command": command})
+            writers[lab].__enter__()
+        for r in run_all(todo, args.jobs, not args.no_progress, desc=plan.name):
+            w = writers[r.spec.cell]
+            if r.error:  # the attempt counts as failed; its start/stop events say why
+                errors += 1
+                print(f"glh bench grasp: {r.spec.cell} {r.spec.object} #{r.spec.attempt}: {r.error}", file=sys.stderr)
+                labels = {"object": r.spec.object, "success": "false", "error": r.error[:200], "cell": r.spec.cell}
+                for kind, dt in (("start", 0), ("stop", 10_000_000_000)):
+                    ev = Event(r.spec.rig, 0 if kind == "start" else 1, r.spec.t0_ns + dt, kind, r.spec.number, labels)
+                    w.write(codec.key_for(ev), codec.encode(ev), ev.t_capture_ns)
+                continue
+            for key, payload, log_ns in r.encoded:
+                w.write(key, payload, log_ns)
+    finally:
+        for w in writers.values():
+            w.__exit__(None, None, None)
+    run_s = time.perf_counter() - t_run
+    attempts = {lab: M.attempts_from_recording(f) for lab, f in files.items()}
+    rows = {lab: M.summarize(a, args.select, seed=args.seed) for lab, a in attempts.items()}
+    wall = time.perf_counter() - t_start
+    notes = list(plan.notes) + ([f"{errors} attempt(s) ended in a simulation error (counted as failed)"] if errors else [])
+    notes.append(f"hand: {', '.join(sorted({c.hand for c in plan.cells if c.approach != 'human'}) or ['-'])}; "
+                 f"human = the scripted demonstrator on its own hand; {len(todo)} attempts in {run_s:.0f} s "
+                 f"on {args.jobs} worker(s)")
+    figures = R.write(out, plan.name, rows, attempts, command, notes, wall, plan.fig_objects)
+    print(f"glh bench grasp — {plan.name}: {len(plan.objects)} objects × {plan.attempts} attempts, seed {args.seed}")
+    print(R.text_table(rows))
+    for n in notes:
+        print(f"  note: {n}")
+    print(f"report: {out}/report.md  ({wall:.0f} s)")
+    if args.json:
+        Path(args.json).write_text(json.dumps(figures, indent=1, sort_keys=True))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

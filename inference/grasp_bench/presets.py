@@ -1,0 +1,159 @@
+"""The paper's experiments as presets, and the training they need (demonstrations of seen objects only).
+
+    table3          human, tk-stgn, act, admittance (+ the ablations' tk-gcn) on all 20 objects   (paper Table 3)
+    table4          the ablations tk-stgn, tk-gcn, t-gcn, k-gcn on all 20 objects                  (paper Table 4)
+    robustness      tk-stgn vs act, the five settings, 5 seen + 5 unseen objects                   (paper robustness table)
+    hands           tk-stgn vs act on the six robotic hand profiles, 5 + 5 objects                 (paper Table 5)
+    dataset-growth  tk-stgn trained on the first 1..5 seen objects, tested on the paper's 10 objects
+
+Training: `glh sim demos`-style scripted demonstrations (edge.sim.demos:
+both demonstrators, hand-18.5cm-right and hand-15.5cm-left) of the seen
+objects, the successful ones only, then inference.train.train per model.
+Checkpoints are cached by (model, objects, grasps, epochs, seed) in the cache
+directory, so presets that share a model train it once.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from protocol import objects as catalogue
+
+SEEN: tuple[str, ...] = ("bottleS", "nailong", "pitaya", "carambola", "football")
+ALL: tuple[str, ...] = tuple(catalogue.OBJECTS)
+UNSEEN: tuple[str, ...] = tuple(o for o in ALL if o not in SEEN)
+#: the 10 objects of the paper's robustness and dataset-growth tables (5 seen + 5 unseen)
+TEN: tuple[str, ...] = SEEN + ("pineapple", "jar", "citrus", "pomegranate", "bottleP")
+HANDS: tuple[str, ...] = ("inspire-left", "inspire-right", "ry-h1-left", "ti5-right", "ti5-right-no-pinky",
+                          "ti5-right-no-pinky-ring")
+DEMONSTRATORS: tuple[str, ...] = ("hand-18.5cm-right", "hand-15.5cm-left")
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One column/row of a table: an approach under a setting on a hand, with its training set."""
+
+    approach: str
+    setting: str = "baseline"
+    hand: str = "inspire-left"
+    train_objects: tuple[str, ...] = SEEN
+    row: str = ""  # the table's row label (defaults to the approach)
+
+    @property
+    def label(self) -> str:
+        return self.row or self.approach
+
+
+@dataclass
+class Plan:
+    name: str
+    cells: list[Cell]
+    objects: tuple[str, ...]
+    attempts: int
+    group_by: str = "approach"  # how the printed table is laid out: approach | setting | hand | train
+    fig_objects: tuple[str, ...] = ("pitaya", "bottleP")
+    notes: list[str] = field(default_factory=list)
+
+
+def resolve_objects(spec: str) -> tuple[str, ...]:
+    if spec == "seen":
+        return SEEN
+    if spec == "unseen":
+        return UNSEEN
+    if spec == "all":
+        return ALL
+    if spec == "ten":
+        return TEN
+    names = tuple(s.strip() for s in spec.split(",") if s.strip())
+    bad = [n for n in names if n not in catalogue.OBJECTS]
+    if bad:
+        raise ValueError(f"unknown object(s) {', '.join(bad)}: use seen, unseen, all, ten or names of "
+                         f"{', '.join(ALL)}")
+    return names
+
+
+def preset(name: str, attempts: int = 15, quick: bool = False) -> Plan:
+    if name == "table3":
+        cells = [Cell(a) for a in ("human", "tk-stgn", "act", "admittance")]
+        plan = Plan(name, cells, ALL, attempts)
+    elif name == "table4":
+        cells = [Cell(a) for a in ("t-gcn", "k-gcn", "tk-gcn", "tk-stgn")]
+        plan = Plan(name, cells, ALL, attempts)
+    elif name == "robustness":
+        from inference.grasp_bench.runner import SETTINGS
+
+        cells = [Cell(a, s, row=f"{s}/{a}") for s in SETTINGS for a in ("tk-stgn", "act")]
+        plan = Plan(name, cells, TEN, attempts, group_by="setting")
+    elif name == "hands":
+        cells = [Cell(a, hand=h, row=f"{h}/{a}") for h in HANDS for a in ("tk-stgn", "act")]
+        plan = Plan(name, cells, TEN, attempts, group_by="hand")
+    elif name == "dataset-growth":
+        cells = [Cell("tk-stgn", train_objects=SEEN[:k], row=f"{k}obj/tk-stgn") for k in range(1, 6)]
+        plan = Plan(name, cells, TEN, attempts, group_by="train")
+    else:
+        raise ValueError(f"unknown preset {name!r}: use table3, table4, robustness, hands or dataset-growth")
+    if quick:  # CI smoke: two objects (one seen, one unseen), a couple of attempts, the first cells only
+        plan.objects = ("bottleS", "bottleP")
+        plan.attempts = min(attempts, 2)
+        keep = {"robustness": 4, "hands": 2, "dataset-growth": 2}.get(name, len(plan.cells))
+        plan.cells = plan.cells[:keep]
+        plan.fig_objects = plan.objects
+        plan.notes.append("--quick: 2 objects, 2 attempts, tiny training: a smoke test, not a measurement")
+    return plan
+
+
+# ---- training ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class TrainSpec:
+    grasps: int = 10  # demonstrations per (demonstrator, object)
+    epochs: int = 15
+    seed: int = 0
+    demonstrators: tuple[str, ...] = DEMONSTRATORS
+
+    @classmethod
+    def quick(cls) -> TrainSpec:
+        return cls(grasps=2, epochs=1, demonstrators=DEMONSTRATORS[:1])
+
+
+def demos_dir(cache: Path, objects: tuple[str, ...], ts: TrainSpec) -> Path:
+    return cache / f"demos-{'+'.join(objects)}-g{ts.grasps}-d{len(ts.demonstrators)}-s{ts.seed}"
+
+
+def ensure_demos(cache: Path, objects: tuple[str, ...], ts: TrainSpec, jobs: int, progress: bool) -> Path:
+    from edge.sim.demos import record, specs
+
+    out = demos_dir(cache, objects, ts)
+    done = out / "DONE"
+    if not done.exists():
+        todo = specs(list(objects), list(ts.demonstrators), ts.grasps, ts.seed, raw=False)
+        counts = record(todo, out, jobs=jobs, progress=progress)
+        done.write_text(f"{counts}\n")
+        print(f"glh bench grasp: {out.name}: {counts.get('episodes', 0)} demonstrations, "
+              f"{counts.get('held', 0)} held", file=sys.stderr)
+    return out
+
+
+def ensure_checkpoint(model: str, cache: Path, objects: tuple[str, ...], ts: TrainSpec, jobs: int,
+                      progress: bool = True) -> Path:
+    """A checkpoint of `model` trained on the successful demonstrations of `objects` (cached)."""
+    path = cache / f"{model}-{'+'.join(objects)}-g{ts.grasps}-d{len(ts.demonstrators)}-e{ts.epochs}-s{ts.seed}.pt"
+    if path.exists():
+        return path
+    from inference.dataset import data_files, load_episodes
+    from inference.model import TKSTGNConfig
+    from inference.train import TrainConfig, train
+
+    d = ensure_demos(cache, objects, ts, jobs, progress)
+    mcfg = TKSTGNConfig(model=model)
+    eps = load_episodes([d], min_len=mcfg.history + mcfg.horizon)
+    held = [e for e in eps if str(e.labels.get("success", "true")).lower() == "true"]
+    eps = held if len(held) >= 2 else eps  # learn from the held demonstrations (all, if too few held)
+    cfg = TrainConfig(out=str(path), epochs=ts.epochs, patience=max(3, ts.epochs // 3), seed=ts.seed,
+                      device="cpu", progress=False)
+    print(f"glh bench grasp: training {model} on {len(eps)} demonstrations of {', '.join(objects)} "
+          f"({ts.epochs} epochs)", file=sys.stderr)
+    train(eps, mcfg, cfg, argv=["glh", "bench", "grasp", "(train)", model], files=data_files([d]))
+    return path

@@ -1,0 +1,149 @@
+"""The bench's report: the paper's columns per row, per-object SR, plots; all from the recordings.
+
+    report/report.md           the table (SR, FEM-AT mean ± std, FEM-KE, FEM-MAE, S-Time, P-Time) + per-object SR
+    report/per_object_sr.csv   object x row successes/attempts
+    report/sr_per_object.png   per-object SR bars
+    report/key_forces_<obj>.png  terminal forces of the 5 key pads over successful attempts (paper Fig. 13)
+    report/metrics.json        flat keys with units (grasp.<preset>.<row>.<metric_unit>)
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from protocol.topology import NODE_NAMES
+from recorder import metrics as M
+
+COLUMNS = (("sr_pct", "SR", "{:.2f} %"), ("fem_at", "FEM-AT", ""), ("fem_ke_n", "FEM-KE", "{:.2f} N"),
+           ("fem_mae_n", "FEM-MAE", "{:.2f} N"), ("s_time_s", "S-Time", "{:.2f} s"), ("p_time_ms", "P-Time", "{:.2f} ms"))
+
+
+def _fmt(v: float, f: str) -> str:
+    return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else f.format(v)
+
+
+def row_cells(s: dict[str, float]) -> list[str]:
+    out = []
+    for key, _name, f in COLUMNS:
+        if key == "fem_at":
+            out.append("—" if s["n_selected"] == 0 else f"{s['fem_at_mean_n']:.2f} ± {s['fem_at_std_n']:.2f} N")
+        else:
+            out.append(_fmt(s[key], f))
+    return out
+
+
+def text_table(rows: dict[str, dict[str, float]]) -> str:
+    head = ["approach"] + [c[1] for c in COLUMNS] + ["n (sel)"]
+    body = [[r] + row_cells(s) + [f"{int(s['attempts'])} ({int(s['n_selected'])})"] for r, s in rows.items()]
+    widths = [max(len(x[i]) for x in [head] + body) for i in range(len(head))]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths))]
+    lines += ["  ".join(c.ljust(w) for c, w in zip(b, widths)) for b in body]
+    return "\n".join(lines)
+
+
+def markdown(title: str, rows: dict[str, dict[str, float]], per_obj: dict[str, dict[str, tuple[int, int]]],
+             command: str, notes: Sequence[str], wall_s: float) -> str:
+    head = ["approach"] + [c[1] for c in COLUMNS] + ["attempts (selected)"]
+    md = [f"# glh bench grasp — {title}", "", f"`{command}`", "",
+          f"Wall time {wall_s:.0f} s. Metrics computed from the recordings in `recordings/` (recorder.metrics).", ""]
+    md += [f"> {n}" for n in notes] + ([""] if notes else [])
+    md += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    md += ["| " + " | ".join([r] + row_cells(s) + [f"{int(s['attempts'])} ({int(s['n_selected'])})"]) + " |"
+           for r, s in rows.items()]
+    objs = list(dict.fromkeys(o for v in per_obj.values() for o in v))
+    md += ["", "## Per-object SR (successes / attempts)", "", "| row | " + " | ".join(objs) + " |",
+           "|" + "---|" * (len(objs) + 1)]
+    for r, v in per_obj.items():
+        md.append(f"| {r} | " + " | ".join(f"{v[o][0]}/{v[o][1]}" if o in v else "—" for o in objs) + " |")
+    md += ["", "![per-object SR](sr_per_object.png)", ""]
+    return "\n".join(md)
+
+
+def flat_json(preset: str, rows: dict[str, dict[str, float]], per_obj: dict[str, dict[str, tuple[int, int]]]) -> dict:
+    units = {"sr_pct": "sr_pct", "fem_at_mean_n": "fem_at_mean_n", "fem_at_std_n": "fem_at_std_n",
+             "fem_ke_n": "fem_ke_n", "fem_mae_n": "fem_mae_n", "s_time_s": "s_time_s", "p_time_ms": "p_time_ms",
+             "attempts": "attempts", "n_selected": "selected_attempts"}
+    out: dict[str, float | None] = {}
+    for r, s in rows.items():
+        base = f"grasp.{preset}.{r.replace('/', '.')}"
+        for k, name in units.items():
+            v = s[k]
+            none = (isinstance(v, float) and math.isnan(v)) or (k.startswith("fem_at") and not s["n_selected"])
+            out[f"{base}.{name}"] = None if none else v
+        for o, (ok, n) in per_obj[r].items():
+            out[f"{base}.objects.{o}.sr_pct"] = 100.0 * ok / n
+    return out
+
+
+def plots(out: Path, attempts: dict[str, list[M.Attempt]], fig_objects: Sequence[str]) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    rows = list(attempts)
+    objs = list(dict.fromkeys(a.object for v in attempts.values() for a in v))
+    fig, ax = plt.subplots(figsize=(max(6, 0.6 * len(objs) * max(1, len(rows)) / 2), 4))
+    w = 0.8 / max(len(rows), 1)
+    for i, r in enumerate(rows):
+        sr = M.per_object_sr(attempts[r])
+        ax.bar(np.arange(len(objs)) + i * w, [100 * sr[o][0] / sr[o][1] if o in sr else 0 for o in objs], w, label=r)
+    ax.set_xticks(np.arange(len(objs)) + 0.4 - w / 2, objs, rotation=60, ha="right")
+    ax.set_ylabel("SR (%)")
+    ax.set_ylim(0, 105)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    p = out / "sr_per_object.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    written.append(p)
+    for obj in fig_objects:
+        data, labels = [], []
+        for r in rows:
+            ok = [a for a in attempts[r] if a.object == obj and a.success]
+            if not ok:
+                continue
+            pads = M.key_pads(ok)
+            term = np.stack([a.terminal_n for a in ok])[:, pads]  # (S, 5)
+            for j, pad in enumerate(pads):
+                data.append(term[:, j])
+                labels.append(f"{r}\n{NODE_NAMES[pad]}")
+        fig, ax = plt.subplots(figsize=(max(6, 0.45 * len(data)), 4))
+        if data:
+            ax.boxplot(data)
+            ax.set_xticks(np.arange(1, len(data) + 1), labels, rotation=90, fontsize=6)
+        else:
+            ax.text(0.5, 0.5, f"no successful attempt on {obj}", ha="center", transform=ax.transAxes)
+        ax.set_ylabel("terminal force (N)")
+        ax.set_title(f"{obj}: terminal forces of the 5 key pads, successful attempts")
+        fig.tight_layout()
+        p = out / f"key_forces_{obj}.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
+    return written
+
+
+def write(out: Path, preset: str, rows: dict[str, dict[str, float]], attempts: dict[str, list[M.Attempt]],
+          command: str, notes: Sequence[str], wall_s: float, fig_objects: Sequence[str]) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    per_obj = {r: M.per_object_sr(a) for r, a in attempts.items()}
+    (out / "report.md").write_text(markdown(preset, rows, per_obj, command, notes, wall_s))
+    objs = list(dict.fromkeys(o for v in per_obj.values() for o in v))
+    csv = ["row," + ",".join(objs)] + [r + "," + ",".join(f"{v[o][0]}/{v[o][1]}" if o in v else "" for o in objs)
+                                       for r, v in per_obj.items()]
+    (out / "per_object_sr.csv").write_text("\n".join(csv) + "\n")
+    try:
+        plots(out, attempts, fig_objects)
+    except ImportError:
+        notes = [*notes, "matplotlib is not installed: no PNG plots"]
+    figures = flat_json(preset, rows, per_obj)
+    figures[f"grasp.{preset}.wall_s"] = wall_s
+    (out / "metrics.json").write_text(json.dumps(figures, indent=1, sort_keys=True))
+    return figures

@@ -1,0 +1,76 @@
+"""`glh bench grasp`: one attempt per approach kind, determinism, and a tiny end-to-end run from recordings."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from inference.grasp_bench import presets as P
+from inference.grasp_bench.cli import build_parser, main
+from inference.grasp_bench.runner import AttemptSpec, run_attempt
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    """An untrained tk-stgn checkpoint (the bench only needs something that loads)."""
+    import torch
+
+    from inference.checkpoint import make_checkpoint, save_checkpoint
+    from inference.model import TKSTGNConfig, build_model
+
+    torch.manual_seed(0)
+    m = build_model(TKSTGNConfig(model="tk-stgn"))
+    path = tmp_path_factory.mktemp("ck") / "tk-stgn.pt"
+    save_checkpoint(make_checkpoint(m, {"argv": [], "seed": 0}), path)
+    return str(path)
+
+
+def test_help_has_examples(capsys):
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--help"])
+    out = capsys.readouterr().out
+    assert "glh bench grasp --preset table3" in out and "--quick" in out
+
+
+def test_presets_cover_the_paper():
+    assert [c.approach for c in P.preset("table3").cells] == ["human", "tk-stgn", "act", "admittance"]
+    assert len(P.preset("table3").objects) == 20
+    r = P.preset("robustness")
+    assert len(r.cells) == 10 and r.objects == P.TEN
+    assert {c.hand for c in P.preset("hands").cells} == set(P.HANDS)
+    assert [len(c.train_objects) for c in P.preset("dataset-growth").cells] == [1, 2, 3, 4, 5]
+    q = P.preset("table3", quick=True)
+    assert q.attempts == 2 and len(q.objects) == 2
+    with pytest.raises(ValueError):
+        P.resolve_objects("nosuchobject")
+
+
+def test_robot_attempt_is_deterministic():
+    a = run_attempt(AttemptSpec("admittance", "bottleS", attempt=1, setting="invalid-pads"))
+    b = run_attempt(AttemptSpec("admittance", "bottleS", attempt=1, setting="invalid-pads"))
+    glove = lambda r: [p for k, p, _t in r.encoded if k.endswith("glove/sample")]  # noqa: E731
+    assert a.success == b.success and glove(a) == glove(b) and len(glove(a)) == 150
+
+
+def test_learned_attempt_records_targets_and_commands(checkpoint):
+    r = run_attempt(AttemptSpec("tk-stgn", "bottleP", checkpoint=checkpoint, hand="sim"))
+    keys = {k.rsplit("/", 1)[-1] for k, _p, _t in r.encoded}
+    assert {"sample", "target", "command", "state", "event"} <= keys and not r.error
+
+
+def test_end_to_end_from_recordings(tmp_path, checkpoint, capsys):
+    out = tmp_path / "rep"
+    rc = main(["--approach", "human,tk-stgn,admittance", "--objects", "bottleS", "--attempts", "1",
+               "--checkpoint", checkpoint, "--jobs", "1", "--out", str(out), "--no-progress",
+               "--json", str(tmp_path / "g.json")])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "FEM-AT" in text and "P-Time" in text and "admittance" in text
+    fig = json.loads((tmp_path / "g.json").read_text())
+    assert fig["grasp.custom.human.attempts"] == 1.0 and fig["grasp.custom.human.p_time_ms"] is None
+    assert fig["grasp.custom.tk-stgn.p_time_ms"] > 0
+    assert {p.name for p in out.iterdir()} >= {"report.md", "metrics.json", "per_object_sr.csv", "recordings"}
+    assert (out / "recordings" / "tk-stgn.mcap").stat().st_size > 0
+    if pytest.importorskip("matplotlib"):
+        assert (out / "sr_per_object.png").exists() and (out / "key_forces_bottleS.png").exists()
