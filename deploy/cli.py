@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "infer": ("inference.serve:main", "the inference service: glove samples in, targets out (CUDA if present)"),
     "view": ("viewer.cli:main", "replay a recording (.mcap / .rrd / directory) or watch live in Rerun"),
     "sim": ("edge.sim.cli:main", "the MuJoCo test bench: `glh sim demos`, `glh sim hold`, `glh sim scene`"),
+    "deploy": ("deploy.deploy_cli:main", "multi-host deployment: `glh deploy certs`, `check ROLE`, `render`"),
     "bench": ("deploy.bench:main", "benchmarks: recorder, sim, inference, pipeline, grasp"),
 }
 

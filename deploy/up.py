@@ -1,48 +1,143 @@
-"""`glh up`: the main job on this machine, supervised, with a live status view.
+"""`glh up`: the main job on this machine — every service under one supervisor, with a live status view.
 
-    glh up --duration 30              # router + synthetic glove + live monitor, 30 s
-    glh up --rigs 3                   # three synthetic gloves
-    glh up                            # until Ctrl-C
+    glh up --sim                                   # router, MuJoCo world, TK-STGN, hand-controller, recorder
+    glh up --sim --objects bottleS,jar,citrus --rigs 2
+    glh up --duration 30                           # without --sim: synthetic glove(s) + recorder + monitor
 
-Starts, as child processes under one supervisor: the embedded Zenoh router
-(tcp/127.0.0.1:7447) and one `glh glove --source synthetic` publisher per
-rig; then shows the live monitor in the foreground. A child that dies is
-restarted with exponential backoff (1 s, 2 s, 4 s, … at most 10 s). Ctrl-C or
-SIGTERM stops everything: children get SIGINT, then SIGKILL after 5 s.
-
-(The simulated world, inference, hand-controller and recorder join `glh up`
-in later releases; see the README's roadmap.)
+The processes come from a local config (`deploy/local.toml` by default, `--config FILE`; the
+same format as the roles in `deploy/roles/`). With `--sim`, each rig's simulated world runs a
+sequence of grasps (lock-step: the world advances when the hand's command for the last sample
+arrives), the inference service serves the shipped TK-STGN checkpoint, the hand-controller closes
+the loop with `--driver sim`, and the recorder writes everything to `--out` (./recordings/).
+One live status line per service and a running success rate; at the end a summary per object
+(success, FEM-AT, FEM-KE, FEM-MAE, S-Time, P-Time) and the command to replay the session.
+A child that dies is restarted with exponential backoff (1 s, 2 s, 4 s, … at most 10 s) and the
+event is recorded; Ctrl-C or SIGTERM stops everything (children get SIGINT, then SIGKILL after
+10 s), files are finalised and hands left in their safe state.
 """
 
 from __future__ import annotations
 
 import argparse
+import shutil
 import signal
 import subprocess
 import sys
 import threading
 import time
+import tomllib
+from collections import deque
 from dataclasses import dataclass, field
+from pathlib import Path
 
+from protocol import codec, keys
+from protocol.errors import ConfigError, DecodeError, GlhError
+from protocol.messages import Event
 from protocol.shutdown import stop_on_signals
-from protocol.zenoh_args import DEFAULT_ENDPOINT, zenoh_args
+from protocol.zenoh_args import DEFAULT_ENDPOINT, open_session, zenoh_args
 
-STOP_GRACE_S = 5.0
+DEFAULT_CONFIG = Path(__file__).with_name("local.toml")
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "inference" / "models" / "tk-stgn-sim.pt"
+STOP_GRACE_S = 10.0
 MAX_BACKOFF_S = 10.0
+RESTART = ("always", "on-failure")
+MODES = ("sim", "synthetic")
 
 
+# ---- the config -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ProcessSpec:
+    name: str
+    command: str
+    args: tuple[str, ...]
+    restart: str = "always"
+    per_rig: bool = False
+    modes: tuple[str, ...] = MODES
+    ready: str = ""  # liveliness key it holds once ready; later processes start after it appears
+
+
+def load_config(path: Path) -> list[ProcessSpec]:
+    """The [[process]] tables of a local config; ConfigError names the file and the field."""
+    from deploy.cli import COMMANDS
+
+    try:
+        doc = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such config file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML ({e})") from None
+    procs = doc.get("process")
+    if not isinstance(procs, list) or not procs:
+        raise ConfigError(f"{path}: needs at least one [[process]] table")
+    out: list[ProcessSpec] = []
+    for i, p in enumerate(procs):
+        where = f"{path}: process[{i}]"
+        if not isinstance(p.get("name"), str) or not p["name"]:
+            raise ConfigError(f"{where}.name: missing")
+        where = f"{path}: process[{i}] ({p['name']})"
+        if p.get("command") not in COMMANDS or p.get("command") == "up":
+            raise ConfigError(f"{where}.command: {p.get('command')!r} is not a glh command "
+                              f"({', '.join(c for c in COMMANDS if c != 'up')})")
+        args = p.get("args", [])
+        if not isinstance(args, list) or not all(isinstance(a, str) for a in args):
+            raise ConfigError(f"{where}.args: expected a list of strings")
+        if p.get("restart", "always") not in RESTART:
+            raise ConfigError(f"{where}.restart: {p.get('restart')!r}; use {' or '.join(RESTART)}")
+        modes = p.get("modes", list(MODES))
+        if not isinstance(modes, list) or not modes or any(m not in MODES for m in modes):
+            raise ConfigError(f"{where}.modes: use a list of {', '.join(MODES)}")
+        if not isinstance(p.get("ready", ""), str):
+            raise ConfigError(f"{where}.ready: expected a liveliness key expression")
+        unknown = sorted(set(p) - {"name", "command", "args", "restart", "per_rig", "modes", "ready"})
+        if unknown:
+            raise ConfigError(f"{where}: unknown field(s) {', '.join(unknown)}")
+        out.append(ProcessSpec(p["name"], p["command"], tuple(args), p.get("restart", "always"),
+                               bool(p.get("per_rig", False)), tuple(modes), p.get("ready", "")))
+    return out
+
+
+def expand(specs: list[ProcessSpec], mode: str, rigs: list[str], values: dict[str, str]) -> list[Child]:
+    children: list[Child] = []
+    for s in specs:
+        if mode not in s.modes:
+            continue
+        for i, rig in enumerate(rigs if s.per_rig else rigs[:1]):
+            v = {**values, "rig": rig, "seed": str(int(values["seed"]) + i)}
+            try:
+                argv = [s.command, *(a.format(**v) for a in s.args)]
+                ready = s.ready.format(**v)
+            except KeyError as e:
+                raise ConfigError(f"process {s.name}: unknown placeholder {e} in args") from None
+            children.append(Child(f"{s.name} {rig}" if s.per_rig else s.name, argv, s.restart, rig, ready))
+    return children
+
+
+# ---- the supervisor ---------------------------------------------------------------------------
 @dataclass
 class Child:
     name: str
     argv: list[str]
+    restart: str = "always"
+    rig: str = ""
+    ready: str = ""
     proc: subprocess.Popen | None = None
     restarts: int = 0
     next_start: float = 0.0
-    log: list[str] = field(default_factory=list)
+    done: bool = False  # exited 0 with restart = on-failure
+    status: str = "starting"
+    tail: deque = field(default_factory=lambda: deque(maxlen=20))
 
     def start(self) -> None:
-        self.proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", *self.argv],
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        self.proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", *self.argv], stdout=subprocess.DEVNULL,
+                                     stderr=subprocess.PIPE, text=True, bufsize=1)
+        threading.Thread(target=self._read, args=(self.proc,), daemon=True).start()
+
+    def _read(self, proc: subprocess.Popen) -> None:
+        for line in proc.stderr:  # type: ignore[union-attr]
+            line = line.rstrip()
+            if line:
+                self.tail.append(line)
+                self.status = line
 
     def stop(self) -> None:
         if self.proc and self.proc.poll() is None:
@@ -50,80 +145,220 @@ class Child:
 
 
 class Supervisor:
-    """Start children, restart the ones that die, stop them all on request."""
+    """Start children in order, restart the ones that fail, stop them all in reverse order."""
 
-    def __init__(self, children: list[Child]):
+    def __init__(self, children: list[Child], on_event=None, wait_ready=None):
         self.children = children
+        self.wait_ready = wait_ready or (lambda key: True)
         self.events: list[str] = []
+        self.on_event = on_event or (lambda child, text: None)
+        self.lock = threading.Lock()
 
     def __enter__(self) -> Supervisor:
-        for c in self.children:
-            c.start()
+        try:
+            for i, c in enumerate(self.children):
+                for before in self.children[:i]:
+                    if before.ready and not self.wait_ready(before.ready):
+                        raise GlhError(f"{before.name} did not become ready ({before.ready}); "
+                                       f"its last words: {before.tail[-1] if before.tail else 'none'}")
+                c.start()
+        except BaseException:
+            self.__exit__()
+            raise
         return self
 
     def poll(self) -> None:
         now = time.monotonic()
-        for c in self.children:
-            if c.proc is None or c.proc.poll() is None:
-                if c.proc is None and now >= c.next_start:
-                    c.start()
-                continue
-            code = c.proc.returncode
-            c.restarts += 1
-            delay = min(2.0 ** (c.restarts - 1), MAX_BACKOFF_S)
-            self.events.append(f"{c.name} exited with code {code}; restart {c.restarts} in {delay:.0f} s")
-            print(f"glh up: {self.events[-1]}", file=sys.stderr, flush=True)
-            c.proc, c.next_start = None, now + delay
+        with self.lock:
+            for c in self.children:
+                if c.done:
+                    continue
+                if c.proc is None:
+                    if now >= c.next_start:
+                        c.start()
+                    continue
+                code = c.proc.poll()
+                if code is None:
+                    continue
+                if code == 0 and c.restart == "on-failure":
+                    c.done, c.status = True, f"finished: {c.status}"
+                    continue
+                c.restarts += 1
+                delay = min(2.0 ** (c.restarts - 1), MAX_BACKOFF_S)
+                text = f"{c.name} exited with code {code}; restart {c.restarts} in {delay:.0f} s"
+                if c.tail:
+                    text += f" (last: {c.tail[-1][:160]})"
+                self.events.append(text)
+                print(f"glh up: {text}", file=sys.stderr, flush=True)
+                self.on_event(c, text)
+                c.proc, c.next_start = None, now + delay
+
+    def finished(self, name_prefix: str) -> bool:
+        group = [c for c in self.children if c.name.split()[0] == name_prefix]
+        return bool(group) and all(c.done for c in group)
 
     def __exit__(self, *exc: object) -> None:
-        for c in reversed(self.children):
-            c.stop()
-        deadline = time.monotonic() + STOP_GRACE_S
-        for c in reversed(self.children):
-            if c.proc is None:
-                continue
-            try:
-                c.proc.wait(max(deadline - time.monotonic(), 0.1))
-            except subprocess.TimeoutExpired:
-                c.proc.kill()
-                c.proc.wait()
+        with self.lock:
+            for c in reversed(self.children):
+                c.stop()
+            deadline = time.monotonic() + STOP_GRACE_S
+            for c in reversed(self.children):
+                if c.proc is None:
+                    continue
+                try:
+                    c.proc.wait(max(deadline - time.monotonic(), 0.1))
+                except subprocess.TimeoutExpired:
+                    c.proc.kill()
+                    c.proc.wait()
+
+
+# ---- what the foreground shows ----------------------------------------------------------------
+class Scoreboard:
+    """Episode outcomes from the rigs' stop events (thread-safe)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.results: list[tuple[str, str, bool]] = []  # (rig, object, success)
+
+    def on_event(self, key: str, payload: bytes) -> None:
+        try:
+            ev = codec.decode(payload, key, expect=Event)
+        except DecodeError:
+            return
+        if ev.kind == "stop" and "success" in ev.labels:
+            with self.lock:
+                self.results.append((ev.rig, ev.labels.get("object", "?"), ev.labels["success"] == "true"))
+
+    def line(self) -> str:
+        with self.lock:
+            n, ok = len(self.results), sum(r[2] for r in self.results)
+            last = self.results[-1] if self.results else None
+        sr = f"SR {ok}/{n} ({100.0 * ok / n:.0f} %)" if n else "SR -"
+        return sr + (f"   last: {last[0]} {last[1]} {'held' if last[2] else 'dropped'}" if last else "")
+
+
+def summary(out_dir: Path, since: float) -> str:
+    """Per-object table from the recordings written since `since` (time.time())."""
+    from recorder import metrics
+
+    files = sorted(p for p in out_dir.glob("*.mcap") if p.stat().st_mtime >= since)
+    if not files:
+        return f"no recording in {out_dir}"
+    attempts = metrics.attempts_from_recording(files)
+    if not attempts:
+        return f"no grasp episodes in {', '.join(map(str, files))}"
+    def n(v: float, w: int) -> str:
+        return f"{v:>{w}.2f}" if v == v else f"{'-':>{w}}"  # NaN: no successful attempt to measure
+
+    rows = [f"{'object':<14}{'attempts':>9}{'success':>9}{'FEM-AT N':>16}{'FEM-KE N':>10}{'FEM-MAE N':>11}"
+            f"{'S-Time s':>10}{'P-Time ms':>11}"]
+    for obj, group in metrics.per_object(attempts).items():
+        s = metrics.summarize(group)
+        rows.append(f"{obj:<14}{len(group):>9}{sum(a.success for a in group):>9}"
+                    f"{n(s['fem_at_mean_n'], 9)} ± {s['fem_at_std_n']:<4.2f}{n(s['fem_ke_n'], 10)}"
+                    f"{n(s['fem_mae_n'], 11)}{n(s['s_time_s'], 10)}{n(s['p_time_ms'], 11)}")
+    s = metrics.summarize(attempts)
+    rows.append(f"{'all':<14}{len(attempts):>9}{sum(a.success for a in attempts):>9}"
+                f"{n(s['fem_at_mean_n'], 9)} ± {s['fem_at_std_n']:<4.2f}{n(s['fem_ke_n'], 10)}"
+                f"{n(s['fem_mae_n'], 11)}{n(s['s_time_s'], 10)}{n(s['p_time_ms'], 11)}")
+    rows.append(f"SR {s['sr_pct']:.0f} %.  Replay: glh view {files[0] if len(files) == 1 else out_dir}")
+    return "\n".join(rows)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="glh up", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="examples:\n" + "\n".join(l for l in __doc__.splitlines()
+                                                                 if l.startswith("    glh up")))
+    p.add_argument("--sim", action="store_true", help="the simulated world closes the loop (MuJoCo, TK-STGN, hand)")
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="local config (default: deploy/local.toml)")
+    p.add_argument("--rigs", type=int, default=1, help="number of rigs (default: 1)")
+    p.add_argument("--objects", default="bottleS,nailong,pitaya,jar,citrus",
+                   help="--sim: objects to grasp, seen | unseen | all | names (default: 3 seen + 2 unseen)")
+    p.add_argument("--profile", default="sim", help="--sim: hand profile (default: sim)")
+    p.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT,
+                   help="--sim: model to serve (default: the shipped inference/models/tk-stgn-sim.pt)")
+    p.add_argument("--out", type=Path, default=Path("recordings"), help="recordings directory (default: ./recordings)")
+    p.add_argument("--rate", type=float, default=15.0, help="model / control rate in Hz (default: 15)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the first rig (default: 0)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="glh up", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter,
-                                epilog="examples:\n  glh up --duration 30\n  glh up --rigs 3")
-    p.add_argument("--rigs", type=int, default=1, help="number of synthetic gloves (default: 1)")
-    p.add_argument("--rate", type=float, default=15.0, help="model rate in Hz (default: 15)")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
-    p.add_argument("--seed", type=int, default=0, help="seed of the first glove (default: 0)")
-    a = p.parse_args(argv)
+    a = build_parser().parse_args(argv)
     if not 1 <= a.rigs <= 64:
-        p.error("--rigs: use 1..64")
+        print("glh up: --rigs: use 1..64", file=sys.stderr)
+        return 2
+    mode = "sim" if a.sim else "synthetic"
+    if a.sim and not a.checkpoint.exists():
+        print(f"glh up: no model at {a.checkpoint}; train one: glh sim demos --objects seen --grasps 30 "
+              f"--out demos/ && glh train --data demos/ --model tk-stgn --out {a.checkpoint}", file=sys.stderr)
+        return 2
+    rigs = [f"rig{i + 1}" for i in range(a.rigs)]
+    values = {"objects": a.objects, "profile": a.profile, "checkpoint": str(a.checkpoint), "out": str(a.out),
+              "rate": f"{a.rate:g}", "seed": str(a.seed)}
+    try:
+        if a.sim:
+            from protocol import objects as catalogue
+
+            catalogue.select(a.objects)
+        children = expand(load_config(a.config), mode, rigs, values)
+    except (GlhError, ValueError) as e:
+        print(f"glh up: {e}", file=sys.stderr)
+        return 2
+    a.out.mkdir(parents=True, exist_ok=True)
     stop = stop_on_signals()
-    children = [Child("router", ["router"])]
-    children += [Child(f"glove rig{i + 1}", ["glove", "--source", "synthetic", "--rig", f"rig{i + 1}",
-                                             "--rate", str(a.rate), "--seed", str(a.seed + i)])
-                 for i in range(a.rigs)]
-    print(f"glh up: router on {DEFAULT_ENDPOINT}, {a.rigs} synthetic glove(s); Ctrl-C stops", file=sys.stderr)
-    from viewer import monitor
+    t_wall = time.time()
+    print(f"glh up: {mode}: {', '.join(c.name for c in children)} on {DEFAULT_ENDPOINT}; Ctrl-C stops",
+          file=sys.stderr)
+    board = Scoreboard()
+    tty = sys.stdout.isatty()
+    with open_session(zenoh_args()) as session:
+        session.declare_subscriber(keys.event("*"), lambda s: board.on_event(str(s.key_expr), s.payload.to_bytes()))
+        seq = [0]
 
-    with Supervisor(children) as sup:
-        watchdog_stop = threading.Event()
+        def record_crash(child: Child, text: str) -> None:
+            rig = child.rig or rigs[0]
+            session.put(keys.event(rig), codec.encode(Event(rig, seq[0], time.time_ns(), "error", -1,
+                                                            {"service": child.name, "what": text[:240]})))
+            seq[0] += 1
 
-        def watch() -> None:
-            while not watchdog_stop.wait(0.2):
+        from viewer.monitor import Monitor
+
+        mon = Monitor()
+        session.declare_subscriber(keys.glove_sample("*"), lambda s: mon.on_payload(str(s.key_expr),
+                                                                                    s.payload.to_bytes()))
+        def wait_ready(key: str, timeout_s: float = 120.0) -> bool:
+            t_end = time.monotonic() + timeout_s
+            while time.monotonic() < t_end and not stop.is_set():
+                if any(r.ok is not None for r in session.liveliness().get(key, timeout=0.5)):
+                    return True
+                stop.wait(0.1)
+            return False
+
+        with Supervisor(children, on_event=record_crash, wait_ready=wait_ready) as sup:
+            t_end = time.monotonic() + a.duration if a.duration else None
+            shown = 0
+            while not stop.wait(1.0):
                 sup.poll()
-
-        watcher = threading.Thread(target=watch, daemon=True)
-        watcher.start()
-        try:
-            mon = monitor.run(zenoh_args(), "*", a.duration, 1.0, stop)
-        finally:
-            watchdog_stop.set()
-            watcher.join()
+                width = shutil.get_terminal_size((160, 20)).columns
+                lines = [f"{c.name:<12} {c.status}"[:width] for c in children]
+                lines += [l[:width] for l in mon.lines()] + [board.line()]
+                if tty and shown:
+                    sys.stdout.write(f"\x1b[{shown}F")
+                sys.stdout.write("\n".join(f"{l}\x1b[K" if tty else l for l in lines) + "\n")
+                sys.stdout.flush()
+                shown = len(lines)
+                if a.sim and sup.finished("world"):
+                    print("glh up: every world finished its grasps", file=sys.stderr)
+                    break
+                if t_end and time.monotonic() >= t_end:
+                    break
+    print(f"glh up: {board.line()}", file=sys.stderr)
     for rig, v in sorted(mon.rigs.items()):
         print(f"glh up: {rig}: {v.samples} samples, {v.gaps} gaps, {v.bad} malformed", file=sys.stderr)
     for e in sup.events:
         print(f"glh up: event: {e}", file=sys.stderr)
+    print(summary(a.out, t_wall))
     return 0

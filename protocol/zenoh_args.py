@@ -9,7 +9,9 @@ Embedded default (no flags): a peer that connects to the local router endpoint
 retrying until it is there; peers on one machine also find each other by
 multicast scouting, so two processes work even before a router starts.
 `--mode client` waits (retrying) until a router answers.
-A `--zenoh-config FILE` (JSON5) is loaded first; the flags then override it.
+A `--zenoh-config FILE` (JSON5) is loaded first; the flags given then override
+it (mode, listen and connect endpoints of the file stay unless a flag names
+them: deploy/roles/zenoh/*.json5 carry TLS, auth and access control).
 """
 
 from __future__ import annotations
@@ -31,8 +33,8 @@ Mode = Literal["peer", "client", "router"]
 def add_zenoh_args(parser: argparse.ArgumentParser, router: bool = False) -> None:
     """Add --mode --connect --listen --zenoh-config --no-multicast to a command's parser."""
     g = parser.add_argument_group("zenoh", "where to find the other glh processes (default: this machine)")
-    g.add_argument("--mode", choices=("peer", "client", "router"), default="router" if router else "peer",
-                   help="zenoh mode (default: %(default)s)")
+    g.add_argument("--mode", choices=("peer", "client", "router"), default=None,
+                   help=f"zenoh mode (default: the --zenoh-config file's, else {'router' if router else 'peer'})")
     g.add_argument("--connect", action="append", metavar="ENDPOINT", default=None,
                    help=f"endpoint to connect to, repeatable (default: {'none' if router else DEFAULT_ENDPOINT})")
     g.add_argument("--listen", action="append", metavar="ENDPOINT", default=None,
@@ -45,13 +47,16 @@ def zenoh_config_from_args(args: argparse.Namespace, router: bool = False) -> ze
     """Build a zenoh.Config from the parsed flags (see module docstring for the default)."""
     import zenoh
 
-    conf = zenoh.Config.from_file(args.zenoh_config) if getattr(args, "zenoh_config", None) else zenoh.Config()
-    mode: str = getattr(args, "mode", None) or ("router" if router else "peer")
+    from_file = bool(getattr(args, "zenoh_config", None))
+    conf = zenoh.Config.from_file(args.zenoh_config) if from_file else zenoh.Config()
+    mode: str = getattr(args, "mode", None) or (json.loads(conf.get_json("mode")) if from_file else None) \
+        or ("router" if router else "peer")
     connect = getattr(args, "connect", None)
     listen = getattr(args, "listen", None)
     conf.insert_json5("mode", json.dumps(mode))
     if mode == "router":
-        conf.insert_json5("listen/endpoints", json.dumps(listen or [DEFAULT_ENDPOINT]))
+        if listen or not from_file:
+            conf.insert_json5("listen/endpoints", json.dumps(listen or [DEFAULT_ENDPOINT]))
         if connect:
             conf.insert_json5("connect/endpoints", json.dumps(connect))
     else:

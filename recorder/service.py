@@ -173,6 +173,8 @@ def run(cfg: RecordConfig, zargs: argparse.Namespace, stop: threading.Event | No
     try:
         with open_session(zargs) as z:
             sub = z.declare_subscriber(cfg.keys, on_sample)
+            # subscribed: tell supervisors (`glh up`) they may start what must be recorded from its first message
+            token = z.liveliness().declare_token(keys.alive(cfg.rig or "all", "recorder"))
             log.info("recording %s into %s (%s)", cfg.keys, cfg.out_dir,
                      ".mcap + .rrd" if cfg.rrd else ".mcap only")
             if ready is not None:
@@ -197,6 +199,7 @@ def run(cfg: RecordConfig, zargs: argparse.Namespace, stop: threading.Event | No
                         session.writer.maybe_flush()  # type: ignore[union-attr]
                         stop.wait(0.002)
             finally:
+                token.undeclare()
                 sub.undeclare()
                 _drain(inbox, session, cfg.max_messages, everything=True)
                 if progress is not None:

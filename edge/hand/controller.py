@@ -71,6 +71,7 @@ class ControllerConfig:
     steady_off: float = 0.3
     force_drop_fraction: float = 0.15
     accept_models: tuple[str, ...] = DEFAULT_MODELS  # empty: accept any model name
+    failover_grace_s: float = 0.02  # a standby inference host's newer target wins when the followed one is this late
     duration_s: float | None = None
     max_commands: int | None = None
 
@@ -106,13 +107,24 @@ class Inbox:
         self.estop: str | None = None  # reason, once an estop arrived
         self.dropped: Counter[str] = Counter()
         self.received: Counter[str] = Counter()
+        # failover between inference hosts (targets attributed to their publishing session, see offer(source=))
+        self.followed: str | None = None
+        self.pending: tuple[Target, str, float] | None = None  # (standby target, its source, deadline)
+        self.last_capture_ns = -1  # t_capture_ns of the newest accepted target
+        self.standby: Counter[str] = Counter()
+        self.switches: list[tuple[float, str | None, str]] = []  # (monotonic time, from, to)
 
     def _drop(self, key: str, reason: str) -> None:
         self.dropped[reason.split(":")[0]] += 1
         log.warning("dropped %s: %s", key, reason)
 
-    def offer(self, key: str, payload: bytes, kind: type[Message]) -> bool:
-        """Decode + validate one payload for `kind` (Target or GloveSample); True when kept."""
+    def offer(self, key: str, payload: bytes, kind: type[Message], source: str | None = None) -> bool:
+        """Decode + validate one payload for `kind` (Target or GloveSample); True when kept.
+
+        `source` names the session that published a Target (its Zenoh id): the inbox follows one source;
+        another source's target for a newer glove sample replaces it only when the followed source has not
+        delivered that sample within failover_grace_s (see poll()): the switch to a standby inference host.
+        """
         try:
             msg = codec.decode(payload, key, expect=kind)
         except DecodeError as e:
@@ -125,14 +137,42 @@ class Inbox:
                 and model_family(msg.model) not in self.cfg.accept_models:
             self._drop(key, f"unknown model: {msg.model!r} (accepted: {', '.join(self.cfg.accept_models)})")
             return False
+        if isinstance(msg, Target) and source is not None:
+            with self.cond:
+                if self.followed is None:
+                    self.followed = source
+                if source != self.followed:
+                    self.standby[source] += 1
+                    if msg.t_capture_ns > self.last_capture_ns and self.pending is None:
+                        self.pending = (msg, source, time.monotonic() + self.cfg.failover_grace_s)
+                        self.cond.notify_all()
+                    return False
+                self.pending = None
         self.put(msg)
         return True
+
+    def poll(self, now: float, force: bool = False) -> None:
+        """Switch to the standby source whose target the followed one did not match in time (or at once with
+        `force`: the followed target is stale, a standby target beats the safe state)."""
+        with self.cond:
+            if self.pending is None:
+                return
+            msg, source, deadline = self.pending
+            if msg.t_capture_ns <= self.last_capture_ns:
+                self.pending = None
+            elif now >= deadline or force:
+                self.pending = None
+                self.switches.append((now, self.followed, source))
+                log.warning("%s: inference source %s silent, following %s", self.cfg.rig, self.followed, source)
+                self.followed = source
+                self.put(msg)
 
     def put(self, msg: Target | GloveSample) -> None:
         with self.cond:
             now = time.monotonic()
             if isinstance(msg, Target):
                 self.target, self.t_target, self.new_target = msg, now, True
+                self.last_capture_ns = max(self.last_capture_ns, msg.t_capture_ns)
             else:
                 self.sample, self.t_sample, self.new_sample = msg, now, True
             self.received[type(msg).__name__] += 1
@@ -290,10 +330,13 @@ def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Ca
                 deadlines = [now + period, t_end]
                 if mode == "active":  # wake exactly when the inputs turn stale
                     deadlines += [inbox.t_sample + stale_s] + ([inbox.t_target + stale_s] if needs_target else [])
+                if inbox.pending is not None:
+                    deadlines.append(inbox.pending[2])
                 fresh = inbox.new_target if needs_target else inbox.new_sample
                 if not fresh and inbox.estop is None:
                     inbox.cond.wait(max(0.0, min(deadlines) - now))
                 now = time.monotonic()
+                inbox.poll(now, force=needs_target and now - inbox.t_target > stale_s)
                 target, sample = inbox.target, inbox.sample
                 t_in = min(inbox.t_sample, inbox.t_target if needs_target else math.inf)
                 fresh = inbox.new_target if needs_target else inbox.new_sample

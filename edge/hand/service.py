@@ -79,7 +79,11 @@ def run(cfg: HandConfig, zargs: argparse.Namespace, stop: threading.Event | None
         def on(kind: type[Message]):
             return lambda s: inbox.offer(str(s.key_expr), s.payload.to_bytes(), kind)
 
-        subs = [session.declare_subscriber(keys.target(rig), on(Target)),
+        def on_target(s) -> None:  # attributed to the publishing session when it stamps (timestamping on)
+            ts = s.timestamp
+            inbox.offer(str(s.key_expr), s.payload.to_bytes(), Target, source=str(ts.get_id()) if ts else None)
+
+        subs = [session.declare_subscriber(keys.target(rig), on_target),
                 session.declare_subscriber(keys.glove_sample(rig), on(GloveSample)),
                 session.declare_subscriber(keys.estop(rig), lambda s: inbox.trigger_estop(
                     f"estop on {s.key_expr}"))]

@@ -1,0 +1,136 @@
+"""Zenoh configs per role (JSON5), generated from one description so that they cannot drift apart.
+
+    python -c "from deploy.zenoh_roles import role_config, dumps; print(dumps(role_config('router')))"
+
+Topology: one `router` per site (listens on tls/0.0.0.0:7447, connects to the
+other sites' routers); every other role is a `client` of its site router.
+Security, one of:
+  - `tls`  (default): mutual TLS; every host shows a certificate of our CA
+    (`glh deploy certs`) whose common name is its role; the router matches
+    roles by `cert_common_names`;
+  - `usrpwd`: TLS (server-authenticated) plus user/password; the router
+    matches roles by `usernames` against its dictionary file (`user:password`
+    per line);
+  - `none`: plain TCP, no access control (a single trusted machine only).
+Access control lives in the routers (ingress): default deny; every known role
+may subscribe / query / receive; only `inference` may put `glh/*/target`,
+only `hand` `glh/*/command` and `glh/*/hand/state`, only `wearable`
+`glh/*/glove/**`, only `operator` `glh/*/estop`; each role may hold only its
+own liveliness token `glh/*/alive/<role>`. An unknown peer (no certificate,
+wrong password) cannot open a session at all.
+Timestamping is on in every session, so a subscriber can attribute a sample
+to the session that published it (`sample.timestamp.get_id()`): the
+hand-controller uses that to follow one inference host.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+ROLES: tuple[str, ...] = ("router", "wearable", "inference", "hand", "recorder", "operator")
+SECURITY: tuple[str, ...] = ("tls", "usrpwd", "none")
+CERT_DIR = "/etc/glh/certs"
+USERS_FILE = "/etc/glh/zenoh-users.txt"
+DEFAULT_ROUTER = "tls/glh-router.local:7447"
+
+#: role -> key expressions it may put (and delete)
+PUTS: dict[str, list[str]] = {
+    "wearable": ["glh/*/glove/**", "glh/*/event"],
+    "inference": ["glh/*/target"],
+    "hand": ["glh/*/command", "glh/*/hand/state", "glh/*/event"],
+    "recorder": [],
+    "operator": ["glh/*/estop", "glh/*/event"],
+}
+#: role -> liveliness tokens it may hold
+TOKENS: dict[str, list[str]] = {
+    "wearable": ["glh/*/alive/glove"], "inference": ["glh/*/alive/infer"], "hand": ["glh/*/alive/hand"],
+    "recorder": ["glh/*/alive/record"], "operator": ["glh/*/alive/operator"],
+}
+READ_MESSAGES = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query", "query", "reply",
+                 "declare_queryable"]
+ALL_MESSAGES = ["put", "delete", "liveliness_token", *READ_MESSAGES]
+
+
+def access_control(security: str = "tls") -> dict[str, Any]:
+    """The routers' ACL: default deny; per-role put / token rules on ingress; delivery to every known role."""
+    roles = [r for r in ROLES if r != "router"]
+    rules: list[dict[str, Any]] = [
+        {"id": "read", "messages": READ_MESSAGES, "flows": ["ingress", "egress"], "permission": "allow",
+         "key_exprs": ["glh/**", "@/**"]},
+        {"id": "deliver", "messages": ["put", "delete", "liveliness_token"], "flows": ["egress"],
+         "permission": "allow", "key_exprs": ["glh/**"]},
+        {"id": "router-all", "messages": ALL_MESSAGES, "flows": ["ingress", "egress"], "permission": "allow",
+         "key_exprs": ["**"]},
+    ]
+    for r in roles:
+        if PUTS[r]:
+            rules.append({"id": f"put-{r}", "messages": ["put", "delete"], "flows": ["ingress"],
+                          "permission": "allow", "key_exprs": PUTS[r]})
+        rules.append({"id": f"token-{r}", "messages": ["liveliness_token"], "flows": ["ingress"],
+                      "permission": "allow", "key_exprs": TOKENS[r]})
+    subjects: list[dict[str, Any]] = []
+    for r in ROLES:
+        if security == "tls":
+            subjects.append({"id": r, "cert_common_names": [r]})
+        else:
+            subjects.append({"id": r, "usernames": [r]})
+    policies: list[dict[str, Any]] = [{"id": "router", "rules": ["router-all"], "subjects": ["router"]}]
+    for r in roles:
+        policies.append({"id": r, "rules": ["read", "deliver", *([f"put-{r}"] if PUTS[r] else []), f"token-{r}"],
+                         "subjects": [r]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+def role_config(role: str, security: str = "tls", cert_dir: str = CERT_DIR, connect: list[str] | None = None,
+                listen: list[str] | None = None, users_file: str = USERS_FILE, password: str | None = None,
+                lease_ms: int = 2000, multicast: bool = False) -> dict[str, Any]:
+    """The Zenoh config (a dict, JSON5-compatible) of one role."""
+    if role not in ROLES:
+        raise ValueError(f"unknown role {role!r}; known: {', '.join(ROLES)}")
+    if security not in SECURITY:
+        raise ValueError(f"unknown security {security!r}; known: {', '.join(SECURITY)}")
+    router = role == "router"
+    proto = "tcp" if security == "none" else "tls"
+    conf: dict[str, Any] = {
+        "mode": "router" if router else "client",
+        "connect": {"endpoints": connect if connect is not None else ([] if router else [DEFAULT_ROUTER]),
+                    "timeout_ms": -1, "exit_on_failure": False},
+        "scouting": {"multicast": {"enabled": multicast}},
+        "timestamping": {"enabled": {"router": True, "peer": True, "client": True}},
+        # a dead host is noticed within lease_ms even when its TCP connection is not closed (network cut)
+        "transport": {"link": {"tx": {"lease": lease_ms, "keep_alive": 4}}},
+    }
+    if router:
+        conf["listen"] = {"endpoints": listen if listen is not None else [f"{proto}/0.0.0.0:7447"]}
+    elif listen:
+        conf["listen"] = {"endpoints": listen}
+    if security != "none":
+        tls: dict[str, Any] = {"root_ca_certificate": f"{cert_dir}/ca.pem", "verify_name_on_connect": True}
+        if router or security == "tls":
+            tls |= {"listen_private_key": f"{cert_dir}/{role}.key", "listen_certificate": f"{cert_dir}/{role}.pem"}
+        if security == "tls":
+            tls |= {"enable_mtls": True, "connect_private_key": f"{cert_dir}/{role}.key",
+                    "connect_certificate": f"{cert_dir}/{role}.pem"}
+        conf["transport"]["link"]["tls"] = tls
+        if security == "usrpwd":
+            conf["transport"]["auth"] = {"usrpwd": (
+                {"dictionary_file": users_file} if router else {"user": role, "password": password or "CHANGE-ME"})}
+    if router and security != "none":
+        conf["access_control"] = access_control(security)
+    return conf
+
+
+def dumps(conf: dict[str, Any], header: str = "") -> str:
+    """JSON is valid JSON5; a comment header says where the file came from."""
+    head = "".join(f"// {line}\n" for line in header.splitlines())
+    return head + json.dumps(conf, indent=2) + "\n"
+
+
+def write(conf: dict[str, Any], path: str | Path, header: str = "") -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(dumps(conf, header))
+    return path

@@ -1,0 +1,82 @@
+"""Role files, generated configs, certificates, the fault proxy, and the hand's inference failover (unit)."""
+
+import socket
+import threading
+import time
+
+import numpy as np
+
+from deploy import deploy_cli
+from deploy.certs import common_name, make_certs
+from deploy.faultproxy import FaultProxy
+from deploy.zenoh_roles import ROLES, role_config
+from edge.hand.controller import ControllerConfig, Inbox
+from protocol import codec, keys
+from protocol.messages import Target
+
+
+def test_every_shipped_role_checks_ok(capsys):
+    assert deploy_cli.main(["check", "all"]) == 0
+    out = capsys.readouterr().out
+    assert "on gpu-2: glh-inference-infer.service" in out and "ERROR" not in out
+
+
+def test_shipped_zenoh_files_are_the_generated_ones():
+    for r in ROLES:
+        assert deploy_cli._load_json5(deploy_cli.ROLES_DIR / "zenoh" / f"{r}.json5") == role_config(r)
+    acl = role_config("router")["access_control"]
+    assert acl["default_permission"] == "deny"
+    puts = {r["id"]: r["key_exprs"] for r in acl["rules"] if r["id"].startswith("put-")}
+    assert puts["put-inference"] == ["glh/*/target"] and "glh/*/estop" in puts["put-operator"]
+    assert not any("glh/*/estop" in v for k, v in puts.items() if k != "put-operator")
+
+
+def test_certs_and_a_bad_role(tmp_path, capsys):
+    assert deploy_cli.main(["certs", "--out", str(tmp_path), "--san", "router=10.0.0.1"]) == 0
+    assert common_name(tmp_path / "hand.pem") == "hand" and (tmp_path / "ca.key").stat().st_mode & 0o077 == 0
+    assert deploy_cli.main(["check", "router", "--certs", str(tmp_path)]) == 0
+    bad = tmp_path / "bad.toml"
+    bad.write_text('role = "hand"\nzenoh = "nope.json5"\nhosts = []\n[[process]]\nname = "x"\ncommand = "fly"\n')
+    assert deploy_cli.main(["check", str(bad)]) == 1
+    out = capsys.readouterr().out
+    assert "unknown glh command 'fly'" in out and "nope.json5 missing" in out
+
+
+def test_faultproxy_delays_and_cuts():
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    port = srv.getsockname()[1]
+
+    def echo():
+        c, _ = srv.accept()
+        while data := c.recv(100):
+            c.sendall(data)
+
+    threading.Thread(target=echo, daemon=True).start()
+    with FaultProxy("127.0.0.1:0", f"127.0.0.1:{port}", delay_ms=20) as fp:
+        c = socket.create_connection(fp._sock.getsockname(), timeout=2)
+        t0 = time.monotonic()
+        c.sendall(b"hi")
+        assert c.recv(10) == b"hi" and time.monotonic() - t0 >= 0.04
+        assert fp.cut() == 1 and c.recv(10) == b""
+
+
+def _target(t):
+    z = np.zeros((1, 25), np.float32)
+    return codec.encode(Target("r1", 0, t, t, "tk-stgn", z, z, 0.0))
+
+
+def test_inbox_follows_one_source_and_fails_over():
+    ib = Inbox(ControllerConfig(rig="r1", failover_grace_s=0.02))
+    k = keys.target("r1")
+    assert ib.offer(k, _target(1), Target, source="A") and not ib.offer(k, _target(1), Target, source="B")
+    assert not ib.offer(k, _target(2), Target, source="B")  # B first for sample 2: pending
+    assert ib.offer(k, _target(2), Target, source="A")  # A in time: B's dropped
+    ib.poll(time.monotonic() + 1)
+    assert ib.followed == "A" and not ib.switches
+    ib.offer(k, _target(3), Target, source="B")  # A is gone
+    ib.poll(time.monotonic())
+    assert ib.followed == "A"
+    ib.poll(time.monotonic() + 0.05)
+    assert ib.followed == "B" and ib.target.t_capture_ns == 3 and len(ib.switches) == 1
