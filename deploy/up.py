@@ -25,12 +25,12 @@ import subprocess
 import sys
 import threading
 import time
-import tomllib
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from protocol import codec, keys
+from protocol.config import read_toml
 from protocol.errors import ConfigError, DecodeError, GlhError
 from protocol.messages import Event
 from protocol.shutdown import stop_on_signals
@@ -60,12 +60,7 @@ def load_config(path: Path) -> list[ProcessSpec]:
     """The [[process]] tables of a local config; ConfigError names the file and the field."""
     from deploy.cli import COMMANDS
 
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such config file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML ({e})") from None
+    doc = read_toml(path, "config")
     procs = doc.get("process")
     if not isinstance(procs, list) or not procs:
         raise ConfigError(f"{path}: needs at least one [[process]] table")

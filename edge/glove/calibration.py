@@ -47,7 +47,6 @@ import logging
 import math
 import os
 import tempfile
-import tomllib
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -55,6 +54,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from protocol.config import read_toml
 from protocol.errors import ConfigError
 from protocol.messages import FORCE_MAX_N
 from protocol.topology import NODE_NAMES, NUM_NODES
@@ -178,17 +178,8 @@ _PAD_KEYS = {"name", "baseline_counts", "coefficients", "enabled", "r2"}
 
 def load(path: str | os.PathLike[str]) -> Calibration:
     """Read and validate a calibration file; ConfigError names the file and the field."""
-    where = str(path)
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"{where}: no such calibration file (run `glh calibrate tactile`)") from None
-    except OSError as e:
-        raise ConfigError(f"{where}: cannot read: {e.strerror or e}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{where}: not valid TOML: {e}") from None
-    return from_dict(doc, where)
+    doc = read_toml(path, "calibration", " (run `glh calibrate tactile`)")
+    return from_dict(doc, str(path))
 
 
 def from_dict(doc: dict[str, Any], where: str = "<calibration>") -> Calibration:

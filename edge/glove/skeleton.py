@@ -12,12 +12,12 @@ takes a template id or a path to a file of your own.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from protocol.config import read_toml
 from protocol.errors import ConfigError
 from protocol.messages import BONE_LENGTH_MAX_M
 from protocol.topology import NODE_NAMES, NUM_NODES, SIDES
@@ -55,12 +55,7 @@ def load_skeleton(name_or_path: str | Path) -> Skeleton:
         if not path.exists():
             raise ConfigError(f"unknown skeleton {name_or_path!r}; templates: {', '.join(templates())}, "
                               "or give a path to a .toml file")
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such skeleton file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML ({e})") from None
+    data = read_toml(path, "skeleton")
 
     def need(field: str, kind: type | tuple[type, ...]):
         if field not in data:
