@@ -9,7 +9,6 @@ reports medians and ratios against a baseline measured in the same run.
 
 from __future__ import annotations
 
-import importlib
 import sys
 
 #: benchmark -> ("module:function", what it measures)
@@ -34,10 +33,6 @@ def main(argv: list[str] | None = None) -> int:
     if argv[0] not in BENCHES:
         print(f"glh bench: unknown benchmark {argv[0]!r}; known: {', '.join(BENCHES)}", file=sys.stderr)
         return 2
-    module_name, _, func = BENCHES[argv[0]][0].partition(":")
-    try:
-        entry = getattr(importlib.import_module(module_name), func)
-    except ModuleNotFoundError as e:
-        print(f"glh bench {argv[0]}: not available in this build ({e.name} is missing)", file=sys.stderr)
-        return 2
-    return int(entry(argv[1:]) or 0)
+    from deploy.cli import run_entry
+
+    return run_entry(BENCHES[argv[0]][0], argv[1:], f"glh bench {argv[0]}")

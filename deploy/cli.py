@@ -67,16 +67,21 @@ def main(argv: list[str] | None = None) -> int:
     if name not in COMMANDS:
         print(f"glh: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
         return 2
-    module_name, _, func = COMMANDS[name][0].partition(":")
+    return run_entry(COMMANDS[name][0], rest, f"glh {name}")
+
+
+def run_entry(target: str, argv: list[str], prog: str) -> int:
+    """Import "module:function" lazily and call it with argv; a missing module is a clear error."""
+    module_name, _, func = target.partition(":")
     try:
         entry = getattr(importlib.import_module(module_name), func)
     except ModuleNotFoundError as e:
         if not (e.name or "").startswith(module_name.split(".")[0]):
             raise
-        print(f"glh {name}: not available in this build ({e.name} is missing)", file=sys.stderr)
+        print(f"{prog}: not available in this build ({e.name} is missing)", file=sys.stderr)
         return 2
     try:
-        return int(entry(rest) or 0)
+        return int(entry(argv) or 0)
     except KeyboardInterrupt:
         return 130
 
