@@ -5,6 +5,7 @@ import time
 from collections import defaultdict
 
 import numpy as np
+import zenoh
 import pytest
 import torch
 
@@ -102,7 +103,10 @@ def test_two_rigs_over_zenoh(checkpoint):
         svc = threading.Thread(target=lambda: result.append(
             serve.run(cfg, zenoh_args("peer", connect=[ep], no_multicast=True), stop)), daemon=True)
         svc.start()
-        pa, pb = s.declare_publisher(keys.glove_sample(ra)), s.declare_publisher(keys.glove_sample(rb))
+        # reliable like the glove's own sample publisher: a loaded machine must not drop the samples we check
+        block = zenoh.CongestionControl.BLOCK
+        pa = s.declare_publisher(keys.glove_sample(ra), congestion_control=block)
+        pb = s.declare_publisher(keys.glove_sample(rb), congestion_control=block)
         # rig A alone until the service answers (its first samples may precede the service's subscription)
         sent_a = 0
         deadline = time.monotonic() + 15
