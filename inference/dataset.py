@@ -208,8 +208,28 @@ def _steady_marks(events: Iterable[Any]) -> list[tuple[int, bool]]:
     return out
 
 
-def load_recordings(paths: Sequence[str | Path]) -> list[Episode]:
-    """Every episode of the MCAP recordings at paths (files or directories), through recorder.read."""
+def phase_start_ns(events: Iterable[Any], phase: str) -> int | None:
+    """The capture time of the first `phase` event with labels['phase'] == phase (None: no such event)."""
+    for ev in events or ():
+        get = ev.get if isinstance(ev, dict) else (lambda k, d=None, ev=ev: getattr(ev, k, d))
+        if get("kind") == "phase" and str((get("labels", {}) or {}).get("phase", "")) == phase:
+            return int(get("t_capture_ns", 0))
+    return None
+
+
+def crop_episode(e: Episode, t_from_ns: int) -> Episode:
+    """The part of e captured at or after t_from_ns (steady marks kept; the S-Time rule reruns on the part)."""
+    keep = e.t_ns >= t_from_ns
+    return Episode(glove=e.glove[keep], pad_valid=e.pad_valid[keep], kinematics_valid=e.kinematics_valid[keep],
+                   t_ns=e.t_ns[keep], labels=dict(e.labels), steady_marks=list(e.steady_marks),
+                   key=e.key)
+
+
+def load_recordings(paths: Sequence[str | Path], from_phase: str | None = None) -> list[Episode]:
+    """Every episode of the MCAP recordings at paths (files or directories), through recorder.read.
+
+    from_phase (e.g. "closing"): keep each episode only from its first `phase` event of that name on
+    (the demonstrations carry preparing/expanding/closing/... events); episodes without it are dropped."""
     try:
         from recorder.read import Recording
     except ImportError as e:  # the recorder package is part of glh; this only happens in a partial build
@@ -224,11 +244,17 @@ def load_recordings(paths: Sequence[str | Path]) -> list[Episode]:
         a = rec.load_episode(info.index)
         if a.glove.shape[0] == 0:
             continue
-        out.append(Episode(
+        t_from = None
+        if from_phase:
+            t_from = phase_start_ns(getattr(a, "events", ()), from_phase)
+            if t_from is None:
+                continue
+        e = (Episode(
             glove=a.glove, pad_valid=a.pad_valid, kinematics_valid=a.kinematics_valid, t_ns=a.t_capture_ns,
             labels=dict(getattr(a, "labels", None) or getattr(info, "labels", None) or {}),
             steady_marks=_steady_marks(getattr(a, "events", ())),
             key=f"{Path(str(paths[0])).name}:{info.rig}#{info.number}@{info.t_start_ns}"))
+        out.append(e if t_from is None else crop_episode(e, t_from))
     return out
 
 
@@ -272,16 +298,21 @@ def data_files(paths: Sequence[str | Path]) -> list[Path]:
     return out
 
 
-def load_episodes(paths: Sequence[str | Path], min_len: int = 1) -> list[Episode]:
-    """Episodes from recordings (.mcap, through recorder.read) and .npz archives; error if none usable."""
+def load_episodes(paths: Sequence[str | Path], min_len: int = 1, from_phase: str | None = None) -> list[Episode]:
+    """Episodes from recordings (.mcap, through recorder.read) and .npz archives; error if none usable.
+
+    from_phase: train on the part of each recorded demonstration from that phase on (see load_recordings);
+    .npz archives carry no phase events, so with from_phase they are an error."""
     files = data_files(paths)
     if not files:
         raise DatasetError(f"{', '.join(map(str, paths))}: no .mcap or .npz files found")
     npz = [f for f in files if f.suffix == ".npz"]
     rec = [f for f in files if f.suffix != ".npz"]
+    if from_phase and npz:
+        raise DatasetError(f"{npz[0]}: .npz archives carry no phase events; --from-phase needs .mcap recordings")
     episodes = [e for f in npz for e in _load_npz(f)]
     if rec:
-        episodes += load_recordings(rec)
+        episodes += load_recordings(rec, from_phase) if from_phase else load_recordings(rec)
     usable = [e for e in episodes if int(e.usable().sum()) >= min_len]
     if not usable:
         raise DatasetError(f"{', '.join(map(str, paths))}: {len(episodes)} episode(s), none with at least "

@@ -7,7 +7,7 @@
 Episodes are split by episode (--val-fraction held out, seeded), windows of
 M past samples and P future targets are cut inside each episode, the
 normalisation statistics come from the training split only. The loss is
-Σ_p ω_p · mean_i[(θ̂−θ*)² + (ĥ−h*)²], ω_p = e^-p / Σ e^-p, with errors in units
+Σ_p ω_p · mean_i[(θ̂−θ*)² + w_h·(ĥ−h*)²] (w_h = --force-weight, default 1), ω_p = e^-p / Σ e^-p, with errors in units
 of each node's residual std (so radians and newtons weigh alike; invalid pads
 masked), plus --steady-weight × the binary cross-entropy of the steady flag.
 Adam, lr 1e-4, batch 32 (paper Table 2). Validation every epoch; early stopping
@@ -57,6 +57,8 @@ class TrainConfig:
     patience: int = 8  # epochs without validation improvement before stopping
     val_fraction: float = 0.2
     steady_weight: float = 0.1
+    force_weight: float = 1.0  # weight of the force term (ĥ−h*)² against the angle term
+    from_phase: str = ""  # train on each demonstration from this phase on ("" = whole episodes)
     seed: int = 0
     device: str = "auto"
     threads: int | None = None  # torch CPU threads; None: leave torch's default
@@ -72,6 +74,8 @@ class TrainConfig:
             raise ConfigError(f"val_fraction {self.val_fraction}: use 0 < f < 1")
         if self.steady_weight < 0:
             raise ConfigError(f"steady_weight {self.steady_weight}: must be >= 0")
+        if self.force_weight < 0:
+            raise ConfigError(f"force_weight {self.force_weight}: must be >= 0")
 
 
 @dataclass
@@ -83,12 +87,12 @@ class TrainResult:
 
 
 def loss_fn(model: GraspModel, out: tuple[torch.Tensor, ...], batch: dict[str, torch.Tensor],
-            weights: torch.Tensor, steady_weight: float) -> torch.Tensor:
+            weights: torch.Tensor, steady_weight: float, force_weight: float = 1.0) -> torch.Tensor:
     theta, force, steady = out  # (B, P, N), (B, P, N), (B, N)
     base = model.module if hasattr(model, "module") else model
     et = (theta - batch["theta"]) / base.dtheta_std  # (B, P, N) in residual-std units
     ef = (force - batch["force"]) / base.dforce_std * batch["force_valid"]  # (B, P, N), invalid pads 0
-    per_step = (et ** 2).mean(dim=-1) + (ef ** 2).mean(dim=-1)  # (B, P) mean over nodes
+    per_step = (et ** 2).mean(dim=-1) + force_weight * (ef ** 2).mean(dim=-1)  # (B, P) mean over nodes
     pred = (per_step * weights).sum(dim=-1).mean()  # Σ_p ω_p ·, mean over the batch
     return pred + steady_weight * F.binary_cross_entropy_with_logits(steady, batch["steady"])
 
@@ -165,7 +169,8 @@ def train(episodes: Sequence[Episode], model_cfg: TKSTGNConfig, cfg: TrainConfig
         for s in bar:
             idx = torch.from_numpy(shard[s * cfg.batch_size:(s + 1) * cfg.batch_size]).to(device)
             batch = {k: v.index_select(0, idx) for k, v in data.items()}
-            loss = loss_fn(net, net(batch["x"]), batch, weights, cfg.steady_weight)  # type: ignore[arg-type]
+            loss = loss_fn(net, net(batch["x"]), batch, weights, cfg.steady_weight,  # type: ignore[arg-type]
+                           cfg.force_weight)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -173,7 +178,7 @@ def train(episodes: Sequence[Episode], model_cfg: TKSTGNConfig, cfg: TrainConfig
             bar.set_postfix(loss=f"{running / (s + 1):.4f}")
         net.eval()
         with torch.no_grad():
-            val_loss = float(loss_fn(model, model(val_t["x"]), val_t, weights, cfg.steady_weight))
+            val_loss = float(loss_fn(model, model(val_t["x"]), val_t, weights, cfg.steady_weight, cfg.force_weight))
         m = metrics(*predict_windows(predict, w_val), w_val)
         row = {"epoch": epoch + 1, "train_loss": running / steps, "val_loss": val_loss,
                **{k: v for k, v in m.items() if not isinstance(v, list)}}
@@ -231,6 +236,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--val-fraction", type=float, default=t.val_fraction, help="episodes held out (default: %(default)s)")
     p.add_argument("--steady-weight", type=float, default=t.steady_weight,
                    help="weight of the steady-flag loss (default: %(default)s)")
+    p.add_argument("--force-weight", type=float, default=t.force_weight,
+                   help="weight of the force term of the loss against the angle term (default: %(default)s)")
+    p.add_argument("--from-phase", default="", metavar="PHASE",
+                   help="train on each recorded demonstration from its first `phase` event PHASE on, e.g. "
+                        "closing: episodes start at the still, open pre-grasp posture (default: whole episodes)")
     p.add_argument("--seed", type=int, default=t.seed, help="seed for split, init and batches (default: %(default)s)")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda[:i] (default: auto)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads per process")
@@ -255,9 +265,11 @@ def main(argv: list[str] | None = None) -> int:
                                  self_loops=args.self_loops)
         cfg = TrainConfig(out=args.out, data=list(args.data), epochs=args.epochs, batch_size=args.batch_size,
                           lr=args.lr, patience=args.patience, val_fraction=args.val_fraction,
-                          steady_weight=args.steady_weight, seed=args.seed, device=args.device,
+                          steady_weight=args.steady_weight, force_weight=args.force_weight,
+                          from_phase=args.from_phase, seed=args.seed, device=args.device,
                           threads=args.threads, progress=not args.no_progress)
-        episodes = load_episodes(args.data, min_len=model_cfg.history + model_cfg.horizon)
+        episodes = load_episodes(args.data, min_len=model_cfg.history + model_cfg.horizon,
+                                 from_phase=args.from_phase or None)
         res = train(episodes, model_cfg, cfg, argv=["glh", "train", *(sys.argv[1:] if argv is None else argv)],
                     files=data_files(args.data))
     except (GlhError, RuntimeError) as e:

@@ -79,6 +79,36 @@ def _finger(joint: str) -> str:
     return "Hand"
 
 
+def fist_posture(world: SimWorld, posture: float = 1.0) -> np.ndarray:
+    """(20,) the fist the fingers close toward for world's object (thumb abduction capped over the table)."""
+    mode = world.obj.grasp_mode
+    q = np.array([FIST[mode].get(_kind(j), 0.0) for j in HAND_JOINTS]) * posture
+    if mode == "top-down":  # keep the opposed thumb clear of the table
+        thumb_len = sum(world.geometry.r(f"Thumb{k}") for k in (1, 2, 3))
+        palm_height = world.grasp_pos[2] - world.grasp_rot[2, 2] * 0.0  # palm over the table, at the grasp pose
+        reach = max(palm_height - 0.02, 0.02)
+        i1 = HAND_JOINTS.index("HandThumb1")
+        q[i1] = min(q[i1], float(np.arcsin(min(reach / thumb_len, 1.0))))
+    return q
+
+
+def pregrasp_posture(world: SimWorld, posture: float = 1.0) -> np.ndarray:
+    """(20,) the pre-grasp posture `q_open` the demonstrator reaches at the grasp pose (1.8 s, end of
+    expanding): fingers extended, thumb swung into opposition (top-down: thumb pre-curled).
+
+    Added for the grasp bench: a robotic hand is put in this same fixed initial posture before its
+    policy takes over (the experimenter's fixed initial posture of the paper), so it starts where
+    every demonstration's closing starts. Needs world.reset() first (grasp pose); the demonstrator
+    computes its own q_open with this function (unchanged arithmetic)."""
+    q_fist = fist_posture(world, posture)
+    q = np.array([OPEN.get(_kind(j), 0.0) for j in HAND_JOINTS])
+    q[HAND_JOINTS.index("HandThumb1")] = q_fist[HAND_JOINTS.index("HandThumb1")]
+    if world.obj.grasp_mode == "top-down":  # the thumb opens pre-curled, so its swing into opposition clears the table
+        for j in ("HandThumb2", "HandThumb3"):
+            q[HAND_JOINTS.index(j)] = TOPDOWN_THUMB_OPEN
+    return q
+
+
 @dataclass
 class Variation:
     speed: float = 1.0
@@ -107,18 +137,8 @@ class ScriptedDemonstrator:
         self.target_n = {f: self.finger_force_n * s for f, s in FORCE_SHARE.items()}
         self.target_n["Thumb"] = self.finger_force_n * THUMB_SHARE
         n = len(HAND_JOINTS)
-        self.q_fist = np.array([FIST[mode].get(_kind(j), 0.0) for j in HAND_JOINTS]) * self.v.posture
-        if mode == "top-down":  # keep the opposed thumb clear of the table
-            thumb_len = sum(world.geometry.r(f"Thumb{k}") for k in (1, 2, 3))
-            palm_height = world.grasp_pos[2] - world.grasp_rot[2, 2] * 0.0  # palm over the table, at the grasp pose
-            reach = max(palm_height - 0.02, 0.02)
-            i1 = HAND_JOINTS.index("HandThumb1")
-            self.q_fist[i1] = min(self.q_fist[i1], float(np.arcsin(min(reach / thumb_len, 1.0))))
-        self.q_open = np.array([OPEN.get(_kind(j), 0.0) for j in HAND_JOINTS])
-        self.q_open[HAND_JOINTS.index("HandThumb1")] = self.q_fist[HAND_JOINTS.index("HandThumb1")]
-        if mode == "top-down":  # the thumb opens pre-curled, so its swing into opposition clears the table
-            for j in ("HandThumb2", "HandThumb3"):
-                self.q_open[HAND_JOINTS.index(j)] = TOPDOWN_THUMB_OPEN
+        self.q_fist = fist_posture(world, self.v.posture)
+        self.q_open = pregrasp_posture(world, self.v.posture)
         self.q_relaxed = np.array([RELAXED.get(_kind(j), 0.0) for j in HAND_JOINTS])
         self.q_start = world.joint_angles()[0] if world.placement.initial_flexion_rad.any() else self.q_relaxed
         self.fingers = [np.array([i for i, j in enumerate(HAND_JOINTS) if _finger(j) == f

@@ -131,6 +131,31 @@ def jitter_placement(world, rng: np.random.Generator, jitter_m: float = PLACEMEN
     mujoco.mj_forward(world.model, world.data)
 
 
+def pregrasp_q20(world, profile) -> np.ndarray:
+    """(20,) the demonstrator's pre-grasp posture for world's object, within the hand's set-point range."""
+    from edge.sim.demonstrator import pregrasp_posture
+    from protocol.topology import HAND_JOINTS
+
+    q = pregrasp_posture(world)
+    act = world.actuation
+    lead = np.array([q[HAND_JOINTS.index(a.joints[0])] for a in act.actuators])
+    sp = act.rad_to_setpoint(lead, fill=profile.open_position)
+    rad = act.setpoint_to_rad(np.clip(sp, profile.lo, profile.hi))  # (A,) lead-joint radians the hand can be commanded to
+    for a, r in zip(act.actuators, rad):  # followers at their coupling ratio, like the servos hold them
+        for j, ratio in zip(a.joints, a.ratios):
+            q[HAND_JOINTS.index(j)] = r * ratio
+    return q
+
+
+def set_pregrasp_posture(world, profile) -> None:
+    """The experimenter's fixed initial posture (paper: the gloved robot hand is "guided to a suitable
+    grasping position with the hand's initial posture fixed"): before the policy takes over, the robotic
+    hand is put in the demonstrator's pre-grasp posture (fingers extended, thumb opposed: the q_open every
+    demonstration passes through at 1.8 s), so the policy starts where the demonstrations' closing starts.
+    A posture, not a grasp: nothing closes until the model says so."""
+    world.set_posture(pregrasp_q20(world, profile))
+
+
 # ---- one attempt ------------------------------------------------------------------------------
 
 def _run_human(spec: AttemptSpec) -> AttemptResult:
@@ -169,6 +194,8 @@ def _run_robot(spec: AttemptSpec) -> AttemptResult:
     rng = np.random.default_rng([spec.seed, spec.episode_seed])
     world.reset(rng, randomization(spec.setting))
     jitter_placement(world, np.random.default_rng([spec.seed, spec.episode_seed, 1]))
+    if not randomization(spec.setting).initial_posture:
+        set_pregrasp_posture(world, profile)
     driver = SimHandDriver(profile, DriverConfig(options={"world": world, "lockstep": False}))
     driver.open()
     learned = spec.approach in LEARNED

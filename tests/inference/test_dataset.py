@@ -74,3 +74,19 @@ def test_no_usable_episodes_is_a_clear_error(tmp_path, episodes):
     (tmp_path / "junk.npz").write_bytes(b"not an archive")
     with pytest.raises(DatasetError, match="junk.npz"):
         load_episodes([tmp_path / "junk.npz"])
+
+
+def test_from_phase_crops_at_the_phase_event(tmp_path, episodes):
+    from inference.dataset import crop_episode, phase_start_ns
+
+    e = episodes[0]
+    t_mid = int(e.t_ns[len(e) // 2])
+    events = [{"kind": "phase", "labels": {"phase": "expanding"}, "t_capture_ns": int(e.t_ns[2])},
+              {"kind": "phase", "labels": {"phase": "closing"}, "t_capture_ns": t_mid}]
+    assert phase_start_ns(events, "closing") == t_mid
+    assert phase_start_ns(events, "lift") is None
+    c = crop_episode(e, t_mid)
+    assert len(c) == int((e.t_ns >= t_mid).sum()) and c.t_ns[0] == t_mid
+    np.testing.assert_array_equal(c.glove, e.glove[e.t_ns >= t_mid])
+    with pytest.raises(DatasetError, match="phase"):
+        load_episodes([save_npz(episodes, tmp_path / "e.npz")], from_phase="closing")

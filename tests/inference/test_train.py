@@ -91,3 +91,21 @@ def test_help_has_examples(mod, prog, capsys):
         mod.main(["--help"])
     text = capsys.readouterr().out
     assert "example" in text and prog in text
+
+
+def test_force_weight_scales_only_the_force_term():
+    import torch
+
+    from inference.model import TKSTGNConfig, build_model, exp_weights
+    from inference.train import loss_fn
+
+    torch.manual_seed(0)
+    m = build_model(TKSTGNConfig(history=2, horizon=2))
+    b, p, n = 3, 2, 25
+    out = (torch.zeros(b, p, n), torch.zeros(b, p, n), torch.zeros(b, n))
+    batch = {"theta": torch.zeros(b, p, n), "force": torch.ones(b, p, n), "force_valid": torch.ones(b, p, n),
+             "steady": torch.zeros(b, n)}
+    w = exp_weights(p)
+    l1, l3 = (float(loss_fn(m, out, batch, w, 0.0, fw)) for fw in (1.0, 3.0))
+    assert l1 > 0 and abs(l3 - 3 * l1) < 1e-5 * l3
+    assert float(loss_fn(m, out, batch, w, 0.0)) == l1
