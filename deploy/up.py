@@ -209,9 +209,10 @@ class Supervisor:
 
 # ---- what the foreground shows ----------------------------------------------------------------
 class Scoreboard:
-    """Episode outcomes from the rigs' stop events (thread-safe)."""
+    """Episode outcomes from the stop events of our own rigs (thread-safe)."""
 
-    def __init__(self) -> None:
+    def __init__(self, rigs: list[str]) -> None:
+        self.rigs = set(rigs)
         self.lock = threading.Lock()
         self.results: list[tuple[str, str, bool]] = []  # (rig, object, success)
 
@@ -220,7 +221,7 @@ class Scoreboard:
             ev = codec.decode(payload, key, expect=Event)
         except DecodeError:
             return
-        if ev.kind == "stop" and "success" in ev.labels:
+        if ev.kind == "stop" and "success" in ev.labels and ev.rig in self.rigs:
             with self.lock:
                 self.results.append((ev.rig, ev.labels.get("object", "?"), ev.labels["success"] == "true"))
 
@@ -232,14 +233,14 @@ class Scoreboard:
         return sr + (f"   last: {last[0]} {last[1]} {'held' if last[2] else 'dropped'}" if last else "")
 
 
-def summary(out_dir: Path, since: float) -> str:
-    """Per-object table from the recordings written since `since` (time.time())."""
+def summary(out_dir: Path, since: float, rigs: list[str] | None = None) -> str:
+    """Per-object table of `rigs`' episodes in the recordings written since `since` (time.time())."""
     from recorder import metrics
 
     files = sorted(p for p in out_dir.glob("*.mcap") if p.stat().st_mtime >= since)
     if not files:
         return f"no recording in {out_dir}"
-    attempts = metrics.attempts_from_recording(files)
+    attempts = metrics.attempts_from_recording(files, rigs=rigs)
     if not attempts:
         return f"no grasp episodes in {', '.join(map(str, files))}"
     def n(v: float, w: int) -> str:
@@ -307,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     t_wall = time.time()
     print(f"glh up: {mode}: {', '.join(c.name for c in children)} on {DEFAULT_ENDPOINT}; Ctrl-C stops",
           file=sys.stderr)
-    board = Scoreboard()
+    board = Scoreboard(rigs)
     tty = sys.stdout.isatty()
     with open_session(zenoh_args()) as session:
         session.declare_subscriber(keys.event("*"), lambda s: board.on_event(str(s.key_expr), s.payload.to_bytes()))
@@ -355,5 +356,5 @@ def main(argv: list[str] | None = None) -> int:
         print(f"glh up: {rig}: {v.samples} samples, {v.gaps} gaps, {v.bad} malformed", file=sys.stderr)
     for e in sup.events:
         print(f"glh up: event: {e}", file=sys.stderr)
-    print(summary(a.out, t_wall))
+    print(summary(a.out, t_wall, rigs))
     return 0

@@ -166,15 +166,19 @@ def _truthy(v: str | None) -> bool:
     return str(v).lower() in ("true", "1", "yes", "held", "success")
 
 
-def attempts_from_recording(paths: str | Path | Sequence[str | Path], where: dict[str, str] | None = None) -> list[Attempt]:
+def attempts_from_recording(paths: str | Path | Sequence[str | Path], where: dict[str, str] | None = None,
+                            rigs: Iterable[str] | None = None) -> list[Attempt]:
     """Every episode of the recordings as an Attempt (labels `object`, `success` from its events);
-    `where`: keep only episodes whose labels match (e.g. {"approach": "tk-stgn"})."""
+    `where`: keep only episodes whose labels match (e.g. {"approach": "tk-stgn"}); `rigs`: only these rigs."""
     from protocol.messages import Command
     from recorder.read import Recording
 
     rec = Recording(paths if isinstance(paths, (list, tuple)) else [paths])
+    keep = set(rigs) if rigs is not None else None
     out = []
     for info in rec.episodes():
+        if keep is not None and info.rig not in keep:
+            continue
         labels = dict(info.labels)
         if where and any(labels.get(k) != v for k, v in where.items()):
             continue
