@@ -269,7 +269,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sim", action="store_true", help="the simulated world closes the loop (MuJoCo, TK-STGN, hand)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="local config (default: deploy/local.toml)")
     p.add_argument("--rigs", type=int, default=1, help="number of rigs (default: 1)")
-    p.add_argument("--objects", default="bottleS,nailong,pitaya,jar,citrus",
+    p.add_argument("--objects", default="carambola,nailong,pitaya,jar,citrus",
                    help="--sim: objects to grasp, seen | unseen | all | names (default: 3 seen + 2 unseen)")
     p.add_argument("--profile", default="sim", help="--sim: hand profile (default: sim)")
     p.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT,

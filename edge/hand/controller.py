@@ -105,6 +105,7 @@ class Inbox:
         self.t_sample = -math.inf
         self.new_target = self.new_sample = False
         self.estop: str | None = None  # reason, once an estop arrived
+        self.resync = False  # the world handed the hand over (takeover): restart the set-point from the glove
         self.dropped: Counter[str] = Counter()
         self.received: Counter[str] = Counter()
         # failover between inference hosts (targets attributed to their publishing session, see offer(source=))
@@ -360,11 +361,20 @@ def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Ca
                 if t_in <= t_safe or sample is None or (needs_target and target is None):
                     continue  # resume only on data that arrived after the safe state
                 mode = "active"
+                if getattr(driver, "position_from_glove", False) and sample.kinematics_valid:
+                    # a hand that wears the glove and cannot read its own position (the remote sim hand):
+                    # start from where the glove says it is, not from the safe state's set-point
+                    ctl.reset_to(p.open_position + p.gamma_theta @ np.asarray(sample.angle_rad, np.float64))
                 event("info", reason="resumed on fresh data")
             if not fresh:
                 publish_state()
                 continue
             assert sample is not None
+            if getattr(driver, "position_from_glove", False):
+                with inbox.cond:
+                    resync, inbox.resync = inbox.resync, False
+                if resync and sample.kinematics_valid:  # the world held the hand until now: start from where it is
+                    ctl.reset_to(p.open_position + p.gamma_theta @ np.asarray(sample.angle_rad, np.float64))
             t_capture = (target.t_capture_ns if target is not None and needs_target else sample.t_capture_ns)
             sp, limit, reason = ctl.step(target if needs_target else None, sample, state)
             driver.send(sp, limit)

@@ -33,7 +33,10 @@ their sign must match the closing direction (checked on load). Top-level
 fields: name, description, kind ("underactuated" | "full"), side, driver (the
 default driver), safe_state ("hold" | "open"), blocked_fingers, an optional
 `extends = "other-profile"` (inherit everything, override the top-level
-fields given) and an optional `[admittance]` table for the baseline policy.
+fields given), an optional `[admittance]` table for the baseline policy and an
+optional `[steady]` table (`on`, `off`: the model policy's steady-latch
+thresholds on Target.steady_prob, which `glh hand` uses instead of its
+defaults; they depend on the model the hand is driven by).
 Blocked fingers: their actuators' Γ rows and their nodes' Γ columns are zero
 and the actuators stay at `open`. Errors name the file, the line and the field.
 """
@@ -113,6 +116,7 @@ class HandProfile:
     driver: str = "sim"
     description: str = ""
     admittance: Admittance = field(default_factory=Admittance)
+    steady: tuple[float, float] | None = None  # (on, off) steady-latch thresholds; None: the controller's defaults
     source: str = ""  # the file it came from
 
     # ---- (C,) views, in command order -----------------------------------------------
@@ -260,7 +264,7 @@ class _Reader:
 
 
 _TOP_KEYS = {"name", "description", "kind", "side", "driver", "safe_state", "blocked_fingers", "extends",
-             "actuator", "admittance"}
+             "actuator", "admittance", "steady"}
 _ACT_KEYS = {"name", "finger", "driver_index", "lo", "hi", "open", "closed", "units", "force_ceiling_n",
              "force_max_n", "max_step", "gamma_theta", "gamma_h"}
 
@@ -314,6 +318,7 @@ def load_profile(name_or_path: str | Path, _seen: tuple[Path, ...] = ()) -> Hand
     else:
         actuators, gt, gh = _actuators(data, r)
     admittance = _admittance(data, r, base.admittance if base else Admittance())
+    steady = _steady(data, r, base.steady if base else None)
 
     # blocked fingers: zero their actuators' rows and their nodes' columns
     for i, a in enumerate(actuators):
@@ -328,7 +333,7 @@ def load_profile(name_or_path: str | Path, _seen: tuple[Path, ...] = ()) -> Hand
                              "a fully actuated profile has diagonal Γ: one node per actuator")
     return HandProfile(name=name, kind=kind, side=side, actuators=tuple(actuators), gamma_theta=gt, gamma_h=gh,
                        blocked_fingers=blocked, safe_state=safe_state, driver=driver, description=description,
-                       admittance=admittance, source=str(path))
+                       admittance=admittance, steady=steady, source=str(path))
 
 
 def _actuators(data: dict, r: _Reader) -> tuple[tuple[Actuator, ...], np.ndarray, np.ndarray]:
@@ -392,6 +397,21 @@ def _admittance(data: dict, r: _Reader, default: Admittance) -> Admittance:
     for k in sorted(set(t) - {"torque_fraction", "closure_cap", "step_fraction"}):
         raise r.fail("admittance", k, "unknown field; known: closure_cap, step_fraction, torque_fraction")
     return replace(default, **{k: r.number(t, "admittance", k, lo=0.0, hi=1.0) for k in t})
+
+
+def _steady(data: dict, r: _Reader, default: tuple[float, float] | None) -> tuple[float, float] | None:
+    t = r.get(data, "", "steady", dict, None)
+    if t is None:
+        return default
+    for k in sorted(set(t) - {"on", "off"}):
+        raise r.fail("steady", k, "unknown field; known: off, on")
+    for k in ("on", "off"):
+        if k not in t:
+            raise r.fail("steady", k, "missing (both on and off are needed)")
+    on, off = (r.number(t, "steady", k, lo=0.0, hi=1.0) for k in ("on", "off"))
+    if off > on:
+        raise r.fail("steady", "off", f"{off} > on = {on}: off <= on (hysteresis)")
+    return on, off
 
 
 # ---- explaining ----------------------------------------------------------------------

@@ -18,7 +18,7 @@ import sys
 import threading
 import time
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -26,7 +26,8 @@ from edge.hand.controller import DEFAULT_MODELS, ControllerConfig, HandControlle
 from edge.hand.driver import DriverConfig, HandDriver, make_driver
 from edge.hand.profile import load_profile
 from protocol import codec, keys
-from protocol.messages import GloveSample, Message, Target
+from protocol.errors import DecodeError
+from protocol.messages import Event, GloveSample, Message, Target
 from protocol.zenoh_args import open_session
 
 log = logging.getLogger("glh.hand")
@@ -59,6 +60,8 @@ def run(cfg: HandConfig, zargs: argparse.Namespace, stop: threading.Event | None
     stop = stop or threading.Event()
     profile = load_profile(cfg.profile)
     ctl_cfg = cfg.controller
+    if profile.steady is not None:  # the profile's steady-latch thresholds (set for the model it is driven by)
+        ctl_cfg = replace(ctl_cfg, steady_on=profile.steady[0], steady_off=profile.steady[1])
     rig = ctl_cfg.rig
     driver = driver or make_driver(cfg.driver or profile.driver, profile, cfg.driver_config)
     inbox = Inbox(ctl_cfg)
@@ -83,7 +86,17 @@ def run(cfg: HandConfig, zargs: argparse.Namespace, stop: threading.Event | None
             ts = s.timestamp
             inbox.offer(str(s.key_expr), s.payload.to_bytes(), Target, source=str(ts.get_id()) if ts else None)
 
+        def on_event(s) -> None:  # `glh sim world` hands the hand over at its takeover phase (POLICY_FROM_S)
+            try:
+                ev = codec.decode(s.payload.to_bytes(), str(s.key_expr), Event)
+            except DecodeError:
+                return
+            if ev.kind == "phase" and ev.labels.get("takeover") == "true":
+                with inbox.cond:
+                    inbox.resync = True
+
         subs = [session.declare_subscriber(keys.target(rig), on_target),
+                session.declare_subscriber(keys.event(rig), on_event),
                 session.declare_subscriber(keys.glove_sample(rig), on(GloveSample)),
                 session.declare_subscriber(keys.estop(rig), lambda s: inbox.trigger_estop(
                     f"estop on {s.key_expr}"))]

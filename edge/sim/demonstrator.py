@@ -109,6 +109,21 @@ def pregrasp_posture(world: SimWorld, posture: float = 1.0) -> np.ndarray:
     return q
 
 
+def hand_pregrasp_posture(world: SimWorld, profile) -> np.ndarray:
+    """(20,) pregrasp_posture(world) within the robotic hand's set-point range [lo, hi] of `profile` (followers
+    at their coupling ratio, like the servos hold them): the posture a robotic hand is put in before its
+    policy takes over (grasp bench, `glh sim world`)."""
+    q = pregrasp_posture(world)
+    act = world.actuation
+    lead = np.array([q[HAND_JOINTS.index(a.joints[0])] for a in act.actuators])
+    sp = act.rad_to_setpoint(lead, fill=profile.open_position)
+    rad = act.setpoint_to_rad(np.clip(sp, profile.lo, profile.hi))  # (A,) lead-joint radians the hand can be commanded to
+    for a, r in zip(act.actuators, rad):
+        for j, ratio in zip(a.joints, a.ratios):
+            q[HAND_JOINTS.index(j)] = r * ratio
+    return q
+
+
 @dataclass
 class Variation:
     speed: float = 1.0

@@ -39,6 +39,8 @@ class SimHandDriver(HandDriver):
         self.remote = bool(self.config.options.get("remote")) or str(self.config.port or "").startswith("zenoh")
         if self.remote:
             self.measures_force = False  # the controller reads the glove's pads (instance attribute)
+            # the world's hand wears the glove: the controller (re)starts its set-point from the glove's angles
+            self.position_from_glove = True
         self._remote_open = False
 
     def open(self) -> None:

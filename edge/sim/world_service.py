@@ -14,6 +14,14 @@ t_capture_ns = wall clock), one `glh/<rig>/glove/raw/tactile` frame
 profile's units, force limits) into the actuators, then advances the physics
 by one period. The world moves the arm (scripted approach 1-1.8 s, lift at
 5 s, as edge.sim.demonstrator); the hand-controller closes the fingers.
+As on the grasp bench, the hand is put in the demonstrator's pre-grasp posture
+at each episode's start (edge.sim.demonstrator.hand_pregrasp_posture, unless
+--randomize draws flexed initial postures) and holds it until the
+hand-controller takes over at POLICY_FROM_S = 1.8 s: commands before that are
+taken (lock-step) but not applied; the `phase` event of that period carries
+`takeover=true`, on which `glh hand` with the remote sim driver
+(`position_from_glove`) restarts its set-point from the glove's angles, as
+the bench's controller starts from the hand's position.
 
 * real time (default): one period per 1/--rate s of wall time; a missing
   command leaves the actuators where they were.
@@ -42,7 +50,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from edge.sim.demonstrator import LIFT_DURATION_S, LIFT_START_S, minimum_jerk, phase_at
+from edge.sim.demonstrator import LIFT_DURATION_S, LIFT_START_S, hand_pregrasp_posture, minimum_jerk, phase_at
 from edge.sim.episode import DROP_M
 from edge.sim.world import LIFT_M, RETRACT_M, Randomization, SimulationError, SimWorld
 from protocol import codec, keys
@@ -73,7 +81,7 @@ class WorldConfig:
 @dataclass
 class WorldStats:
     periods: int = 0
-    commands: int = 0  # commands applied
+    commands: int = 0  # commands taken, one per period (applied from POLICY_FROM_S on)
     rejected: dict[str, int] = field(default_factory=dict)  # reason -> count
     late: int = 0  # lockstep periods that timed out waiting
     episodes: list[dict[str, str]] = field(default_factory=list)  # stop labels
@@ -120,6 +128,11 @@ class _Commands:
             return True
 
 
+#: the hand-controller takes over here (s): the arm has brought the hand to the grasp pose; before it the hand
+#: holds the pre-grasp posture and commands are not applied (as the grasp bench: inference.grasp_bench.runner)
+POLICY_FROM_S = 1.8
+
+
 def _arm(t: float) -> tuple[float, float]:
     """(retract_m, lift_m) of the scripted arm at episode time t (s)."""
     return RETRACT_M * (1.0 - minimum_jerk((t - 1.0) / 0.8)), LIFT_M * minimum_jerk((t - LIFT_START_S) / LIFT_DURATION_S)
@@ -132,7 +145,10 @@ def run(cfg: WorldConfig, zargs: argparse.Namespace, stop: threading.Event | Non
     from protocol.zenoh_args import open_session
 
     stop = stop or threading.Event()
+    from edge.hand.profile import load_profile
+
     act = actuation(cfg.profile)
+    hand_profile = load_profile(cfg.profile)
     side = "left" if cfg.profile.endswith("left") else "right"
     skeleton = cfg.skeleton or f"hand-18.5cm-{side}"
     worlds = {o: SimWorld(skeleton, o, act) for o in dict.fromkeys(cfg.objects)}  # bad names fail here
@@ -163,12 +179,14 @@ def run(cfg: WorldConfig, zargs: argparse.Namespace, stop: threading.Event | Non
                 obj = cfg.objects[ep % len(cfg.objects)]
                 w = worlds[obj]
                 w.reset(np.random.default_rng([cfg.seed, ep]), cfg.randomization)
+                if not cfg.randomization.initial_posture:  # the experimenter's fixed initial posture
+                    w.set_posture(hand_pregrasp_posture(w, hand_profile))
                 emit(Event(rig, 0, time.time_ns(), "start", ep, {
                     "object": obj, "grasp_mode": w.obj.grasp_mode, "profile": act.name, "source": "sim-world",
                     "skeleton": w.skeleton.id, "mode": "lockstep" if cfg.lockstep else "realtime"}))
                 z0 = float(w.object_pos()[2])
                 in_hand_at_lift = None
-                phase, error = None, ""
+                phase, error, taken_over = None, "", False
                 n_periods = int(round(cfg.episode_s * cfg.rate_hz))
                 steps_done = 0
                 t_next = time.monotonic()
@@ -176,9 +194,14 @@ def run(cfg: WorldConfig, zargs: argparse.Namespace, stop: threading.Event | Non
                     if stop.is_set():
                         break
                     t = k * period
-                    if phase_at(t) != phase:
+                    takeover = not taken_over and t >= POLICY_FROM_S
+                    if phase_at(t) != phase or takeover:
                         phase = phase_at(t)
-                        emit(Event(rig, 0, time.time_ns(), "phase", ep, {"phase": phase, "object": obj}))
+                        labels = {"phase": phase, "object": obj}
+                        if takeover:  # the hand-controller restarts its set-point from the held posture
+                            labels["takeover"] = "true"
+                            taken_over = True
+                        emit(Event(rig, 0, time.time_ns(), "phase", ep, labels))
                     if in_hand_at_lift is None and t >= LIFT_START_S:
                         in_hand_at_lift = w.object_in_palm()
                     w.set_mount(*_arm(t))
@@ -205,7 +228,9 @@ def run(cfg: WorldConfig, zargs: argparse.Namespace, stop: threading.Event | Non
                     with cmds.cond:
                         cmd = cmds.latest
                     if cmd is not None:
-                        w.set_command(np.asarray(cmd.setpoint, np.float64), np.asarray(cmd.force_limit_n, np.float64))
+                        if t >= POLICY_FROM_S:  # before: the pre-grasp posture holds, the command is not applied
+                            w.set_command(np.asarray(cmd.setpoint, np.float64),
+                                          np.asarray(cmd.force_limit_n, np.float64))
                         stats.commands += 1
                     n = int(round((k + 1) * period / w.dt)) - steps_done  # 26 or 27 steps at 15 Hz
                     try:

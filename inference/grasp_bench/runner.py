@@ -133,18 +133,9 @@ def jitter_placement(world, rng: np.random.Generator, jitter_m: float = PLACEMEN
 
 def pregrasp_q20(world, profile) -> np.ndarray:
     """(20,) the demonstrator's pre-grasp posture for world's object, within the hand's set-point range."""
-    from edge.sim.demonstrator import pregrasp_posture
-    from protocol.topology import HAND_JOINTS
+    from edge.sim.demonstrator import hand_pregrasp_posture
 
-    q = pregrasp_posture(world)
-    act = world.actuation
-    lead = np.array([q[HAND_JOINTS.index(a.joints[0])] for a in act.actuators])
-    sp = act.rad_to_setpoint(lead, fill=profile.open_position)
-    rad = act.setpoint_to_rad(np.clip(sp, profile.lo, profile.hi))  # (A,) lead-joint radians the hand can be commanded to
-    for a, r in zip(act.actuators, rad):  # followers at their coupling ratio, like the servos hold them
-        for j, ratio in zip(a.joints, a.ratios):
-            q[HAND_JOINTS.index(j)] = r * ratio
-    return q
+    return hand_pregrasp_posture(world, profile)
 
 
 def set_pregrasp_posture(world, profile) -> None:

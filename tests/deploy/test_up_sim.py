@@ -18,3 +18,5 @@ def test_up_sim_runs_grasps_and_records_them(tmp_path):
     episodes = [e for e in rec.episodes() if e.rig == "rig1"]
     assert [e.labels.get("object") for e in episodes] == ["bottleS", "carambola"]
     assert "Replay: glh view" in stdout and "bottleS" in stdout
+    # carambola is held by the shipped TK-STGN in 5 of 5 bench attempts: the closed loop must grasp it
+    assert any(e.labels.get("success") == "true" for e in episodes), [e.labels for e in episodes]
