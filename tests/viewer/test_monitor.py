@@ -31,9 +31,9 @@ def test_force_bar_scales_per_finger():
     assert "I█" in bar and "T " in bar
 
 
-def test_glh_up_runs_the_local_pipeline():
+def test_glh_up_runs_the_local_pipeline(tmp_path):
     """The README's main command, shortened: router + synthetic glove + monitor, clean exit."""
-    p = glh("up", "--duration", "6")
+    p = glh("up", "--duration", "6", "--out", str(tmp_path / "rec"))
     out, err = stop(p, timeout=60)
     assert p.returncode == 0, err
     assert "rig1" in out and " Hz" in out
