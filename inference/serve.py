@@ -240,7 +240,10 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
                         st.forward_ms.append((time.perf_counter() - t0) * 1e3)
                         for tgt in make_targets(rigs, seqs, ts, model_id, theta, force, steady):
                             if tgt.rig not in publishers:
-                                publishers[tgt.rig] = session.declare_publisher(keys.target(tgt.rig), express=True)
+                                # reliable, like the glove's samples: a lost target trips the hand's watchdog
+                                publishers[tgt.rig] = session.declare_publisher(
+                                    keys.target(tgt.rig), express=True,
+                                    congestion_control=zenoh.CongestionControl.BLOCK)
                                 tokens[tgt.rig] = session.liveliness().declare_token(keys.alive(tgt.rig, "infer"))
                                 log.info("infer: serving rig %s", tgt.rig)
                             publishers[tgt.rig].put(codec.encode(tgt))
