@@ -30,37 +30,13 @@ from pathlib import Path
 
 import numpy as np
 
+from deploy.procs import free_port, spawn_glh, stop_all
 from protocol import codec, keys
 from protocol.messages import Command, GloveSample, Target
 from protocol.zenoh_args import open_session, zenoh_args
 
 PING, PONG = "glhbench/ping", "glhbench/pong"
 TARGET_P50_MS, TARGET_P99_MS = 2.0, 5.0
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _glh(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "deploy.cli", *args], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
-
-
-def _stop(*procs: subprocess.Popen) -> None:
-    for p in procs:
-        if p.poll() is None:
-            p.terminate()
-    for p in procs:
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
 
 
 def _pct(a: list[float]) -> dict[str, float]:
@@ -165,21 +141,21 @@ def bench_pipeline(endpoint: str, checkpoint: Path, samples: int, rate_hz: float
         z.declare_subscriber(keys.command(rig), on_command)
         z.declare_subscriber(keys.target(rig), on_target)
         z.liveliness().declare_subscriber(keys.alive(rig, "hand"), lambda s: hand_up.set())
-        infer = _glh("infer", "--checkpoint", str(checkpoint), "--threads", "1", *zflags)
-        hand = _glh("hand", "--rig", rig, "--profile", "inspire-right", "--driver", "ideal",
+        infer = spawn_glh("infer", "--checkpoint", str(checkpoint), "--threads", "1", *zflags)
+        hand = spawn_glh("hand", "--rig", rig, "--profile", "inspire-right", "--driver", "ideal",
                     "--rate", str(rate_hz), *zflags)
         glove = None
         try:
             if not hand_up.wait(60):
                 raise RuntimeError("the hand-controller did not come up")
             _wait_infer_ready(z)
-            glove = _glh("glove", "--source", "synthetic", "--rig", rig, "--rate", str(rate_hz), "--no-raw",
+            glove = spawn_glh("glove", "--source", "synthetic", "--rig", rig, "--rate", str(rate_hz), "--no-raw",
                          "--max-samples", str(samples + int(rate_hz * 2)), *zflags)
             # done when enough commands arrived, or the glove finished and the pipeline went quiet
             threading.Thread(target=_quiet_after_exit, args=(glove, commands, done), daemon=True).start()
             done.wait(samples / rate_hz + 30)
         finally:
-            _stop(*(p for p in (glove, hand, infer) if p is not None))
+            stop_all((glove, hand, infer))
     return {"command": _pct(commands[:samples]), "target": _pct(targets[:samples])}
 
 
@@ -234,7 +210,7 @@ def bench_load(endpoint: str, checkpoint: Path, rigs: int, seconds: float) -> di
 
     with open_session(_client(endpoint)) as z:
         z.declare_subscriber(keys.target("*"), on_target)
-        infer = _glh("infer", "--checkpoint", str(checkpoint), "--threads", "1", "--mode", "client",
+        infer = spawn_glh("infer", "--checkpoint", str(checkpoint), "--threads", "1", "--mode", "client",
                      "--connect", endpoint, "--no-multicast")
         pub = subprocess.Popen([sys.executable, "-m", "deploy.bench_pipeline", "--load-publisher", endpoint,
                                 "--load-rigs", str(rigs), "--load-seconds", str(seconds)],
@@ -252,7 +228,7 @@ def bench_load(endpoint: str, checkpoint: Path, rigs: int, seconds: float) -> di
         finally:
             if pub.stdin:
                 pub.stdin.close()
-            _stop(pub, infer)
+            stop_all((pub, infer))
     out = _pct(lat)
     out.update(sent=sent, targets=len(lat), expected=expected, dropped=max(expected - len(lat), 0))
     return out
@@ -287,8 +263,8 @@ def main(argv: list[str] | None = None) -> int:
         return echo_main(a.echo)
     if a.load_publisher:
         return load_publisher_main(a.load_publisher, a.load_rigs, a.load_seconds)
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    router = _glh("router", "--listen", endpoint, "--no-multicast")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = spawn_glh("router", "--listen", endpoint, "--no-multicast")
     figures: dict[str, float] = {}
     try:
         with tempfile.TemporaryDirectory(prefix="glh-pipe-") as tmp:
@@ -305,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
                 for k, v in bench_load(endpoint, ck, n, a.load_s).items():
                     figures[f"pipeline.load_{n}rigs.glove_to_target.{k}"] = v
     finally:
-        _stop(router)
+        stop_all((router,))
     p50 = figures.get("pipeline.glove_to_command.p50_ms", float("nan"))
     base = figures.get("pipeline.zenoh_pingpong.oneway.p50_ms", float("nan"))
     figures["pipeline.glove_to_command.p50_over_pingpong_ratio"] = p50 / base if base else float("nan")

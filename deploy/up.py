@@ -29,6 +29,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from deploy.procs import spawn_glh, stop_all
 from protocol import codec, keys
 from protocol.config import read_toml
 from protocol.errors import ConfigError, DecodeError, GlhError
@@ -123,8 +124,7 @@ class Child:
     tail: deque = field(default_factory=lambda: deque(maxlen=20))
 
     def start(self) -> None:
-        self.proc = subprocess.Popen([sys.executable, "-m", "deploy.cli", *self.argv], stdout=subprocess.DEVNULL,
-                                     stderr=subprocess.PIPE, text=True, bufsize=1)
+        self.proc = spawn_glh(*self.argv, bufsize=1)
         threading.Thread(target=self._read, args=(self.proc,), daemon=True).start()
 
     def _read(self, proc: subprocess.Popen) -> None:
@@ -133,10 +133,6 @@ class Child:
             if line:
                 self.tail.append(line)
                 self.status = line
-
-    def stop(self) -> None:
-        if self.proc and self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
 
 
 class Supervisor:
@@ -193,18 +189,8 @@ class Supervisor:
         return bool(group) and all(c.done for c in group)
 
     def __exit__(self, *exc: object) -> None:
-        with self.lock:
-            for c in reversed(self.children):
-                c.stop()
-            deadline = time.monotonic() + STOP_GRACE_S
-            for c in reversed(self.children):
-                if c.proc is None:
-                    continue
-                try:
-                    c.proc.wait(max(deadline - time.monotonic(), 0.1))
-                except subprocess.TimeoutExpired:
-                    c.proc.kill()
-                    c.proc.wait()
+        with self.lock:  # last started, first stopped: SIGINT lets each finalise files and leave hands safe
+            stop_all((c.proc for c in reversed(self.children)), signal.SIGINT, STOP_GRACE_S)
 
 
 # ---- what the foreground shows ----------------------------------------------------------------

@@ -19,7 +19,6 @@ The whole run is bounded (--max-s, 60 s by default).
 from __future__ import annotations
 
 import argparse
-import io
 import json
 import os
 import statistics
@@ -132,12 +131,9 @@ def bench_zenoh(rates: list[int], step_s: float, out_dir: Path, deadline: float,
     from protocol.zenoh_args import open_session
     from recorder.service import Progress, RecordConfig, run
 
-    import socket
+    from deploy.procs import free_port
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     zargs = zenoh_args("peer", listen=[endpoint], no_multicast=True)
     stop, ready = threading.Event(), threading.Event()
     cfg = RecordConfig(out_dir=out_dir, rig=RIG, rrd=False, validate="header")

@@ -12,7 +12,6 @@ kept in the test's tmp dir and its path printed.
 from __future__ import annotations
 
 import hashlib
-import socket
 import time
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import numpy as np
 import pytest
 import rerun as rr
 
+from deploy.procs import free_port
 from recorder.read import Recording
 from recorder.rrd import APPLICATION_ID
 from viewer.blueprint import blueprint
@@ -34,12 +34,6 @@ STABLE_TIMEOUT_S = 120.0
 SIZE = (1600, 1000)
 
 pytestmark = pytest.mark.browser
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _colourful(png: bytes) -> float:
@@ -60,7 +54,7 @@ def test_web_viewer_shows_hand_and_series(tmp_path: Path) -> None:
     pytest.importorskip("PIL", reason="Pillow is not installed (reads the screenshot)")
     mcap = tmp_path / "demo.mcap"
     write_session(mcap, duration_s=12.0)
-    grpc_port, web_port = _free_port(), _free_port()
+    grpc_port, web_port = free_port(), free_port()
     with web_server("127.0.0.1", grpc_port, web_port) as (grpc, url):
         rec = rr.RecordingStream(APPLICATION_ID)
         rec.set_sinks(rr.GrpcSink(grpc))
