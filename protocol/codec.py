@@ -163,12 +163,14 @@ def _decode(payload: bytes, key: str | None, expect: type[Message] | None) -> Me
         raise DecodeError(key, f"{schema}: {e}") from None
 
 
+#: message type -> the key kind it is published on: the inverse of KEY_SCHEMAS (events go on `event`;
+#: `estop` carries Events too, but only operators publish there)
+_KIND_OF_TYPE: dict[type[Message], str] = {cls: kind for kind, cls in KEY_SCHEMAS.items() if kind != "estop"}
+
+
 def key_for(msg: Message, raw_source: str | None = None) -> str:
     """The key a message is published on (raw frames: glove/raw/tactile or glove/raw/mocap)."""
-    if isinstance(msg, RawTactileFrame):
-        return keys.glove_raw(msg.rig, raw_source or "tactile")
-    if isinstance(msg, RawMocapFrame):
-        return keys.glove_raw(msg.rig, raw_source or "mocap")
-    by_type = {GloveSample: keys.glove_sample, Target: keys.target, Command: keys.command,
-               HandState: keys.hand_state, Event: keys.event}
-    return by_type[type(msg)](msg.rig)
+    kind = _KIND_OF_TYPE[type(msg)]
+    if kind.startswith("glove/raw/"):
+        return keys.glove_raw(msg.rig, raw_source or kind.rsplit("/", 1)[1])
+    return keys.key(msg.rig, kind)
