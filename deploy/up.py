@@ -229,20 +229,21 @@ def summary(out_dir: Path, since: float, rigs: list[str] | None = None) -> str:
     attempts = metrics.attempts_from_recording(files, rigs=rigs)
     if not attempts:
         return f"no grasp episodes in {', '.join(map(str, files))}"
+
     def n(v: float, w: int) -> str:
         return f"{v:>{w}.2f}" if v == v else f"{'-':>{w}}"  # NaN: no successful attempt to measure
 
+    def row(label: str, group: list) -> str:
+        m = metrics.summarize(group)
+        return (f"{label:<14}{len(group):>9}{sum(a.success for a in group):>9}"
+                f"{n(m['fem_at_mean_n'], 9)} ± {m['fem_at_std_n']:<4.2f}{n(m['fem_ke_n'], 10)}"
+                f"{n(m['fem_mae_n'], 11)}{n(m['s_time_s'], 10)}{n(m['p_time_ms'], 11)}")
+
     rows = [f"{'object':<14}{'attempts':>9}{'success':>9}{'FEM-AT N':>16}{'FEM-KE N':>10}{'FEM-MAE N':>11}"
             f"{'S-Time s':>10}{'P-Time ms':>11}"]
-    for obj, group in metrics.per_object(attempts).items():
-        s = metrics.summarize(group)
-        rows.append(f"{obj:<14}{len(group):>9}{sum(a.success for a in group):>9}"
-                    f"{n(s['fem_at_mean_n'], 9)} ± {s['fem_at_std_n']:<4.2f}{n(s['fem_ke_n'], 10)}"
-                    f"{n(s['fem_mae_n'], 11)}{n(s['s_time_s'], 10)}{n(s['p_time_ms'], 11)}")
+    rows += [row(obj, group) for obj, group in metrics.per_object(attempts).items()]
+    rows.append(row("all", attempts))
     s = metrics.summarize(attempts)
-    rows.append(f"{'all':<14}{len(attempts):>9}{sum(a.success for a in attempts):>9}"
-                f"{n(s['fem_at_mean_n'], 9)} ± {s['fem_at_std_n']:<4.2f}{n(s['fem_ke_n'], 10)}"
-                f"{n(s['fem_mae_n'], 11)}{n(s['s_time_s'], 10)}{n(s['p_time_ms'], 11)}")
     rows.append(f"SR {s['sr_pct']:.0f} %.  Replay: glh view {files[0] if len(files) == 1 else out_dir}")
     return "\n".join(rows)
 
