@@ -119,10 +119,12 @@ def test_two_rigs_over_zenoh(checkpoint):
         # a second rig appears; both publish at 15 Hz; rig A skips one seq; rig B sends one bad payload
         gap_at = sent_a + 5
         j = 0
-        for i in range(sent_a, 40):
+        # until both rigs have sent everything: how many warm-up samples rig A needed depends on the machine
+        for i in range(sent_a, max(len(sa), sent_a + 1 + len(sb))):
             if i == gap_at:
                 continue
-            pa.put(codec.encode(sa[i]))
+            if i < len(sa):
+                pa.put(codec.encode(sa[i]))
             if j < len(sb):
                 if j == 20:
                     pb.put(b"\x81\xa6schema\xa3bad")  # does not decode: counted, window reset
