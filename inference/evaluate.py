@@ -6,9 +6,12 @@
 Figures per model, on every window of the episodes in --data (or, with
 `--split val`, only the episodes the checkpoint held out for validation):
 θ MAE / RMSE (rad) and h MAE / RMSE (N) at the first step and over the P steps
-(invalid pads excluded), the steady-flag accuracy (b̂ > 0 against b*), and the
+(invalid pads excluded), h MAE at the first step on the pads in contact (the
+newest or the next sample above CONTACT_N: repeat-last is exact on the rest),
+the steady-flag accuracy (b̂ > 0 against b*), and the
 same for the baseline that repeats the newest sample (its steady flag is the
-majority class). `--per-node` adds the per-node θ and h MAE at the first step.
+majority class). `--from-phase closing` evaluates the part of each
+demonstration a `glh train --from-phase closing` model learned. `--per-node` adds the per-node θ and h MAE at the first step.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from inference.dataset import Episode, Windows, load_episodes, make_windows
 from protocol.errors import GlhError
 from protocol.topology import NODE_NAMES
 
+CONTACT_N = 0.05  # a pad is in contact above this force (N)
 PredictFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
@@ -48,6 +52,7 @@ def metrics(theta: np.ndarray, force: np.ndarray, steady_logit: np.ndarray, w: W
     et = theta - w.theta  # (W, P, 25)
     ef = np.where(w.force_valid, force - w.force, np.nan)  # (W, P, 25) invalid pads out
     acc = float(((steady_logit > 0) == (w.steady > 0.5)).mean())
+    contact = w.force_valid[:, 0] & ((w.force[:, 0] > CONTACT_N) | (w.x[:, -1, :, 3] > CONTACT_N))  # (W, 25)
     return {
         "theta_mae_rad.p1": float(np.abs(et[:, 0]).mean()),
         "theta_rmse_rad.p1": float(np.sqrt((et[:, 0] ** 2).mean())),
@@ -55,6 +60,8 @@ def metrics(theta: np.ndarray, force: np.ndarray, steady_logit: np.ndarray, w: W
         "force_mae_n.p1": float(np.nanmean(np.abs(ef[:, 0]))),
         "force_rmse_n.p1": float(np.sqrt(np.nanmean(ef[:, 0] ** 2))),
         "force_mae_n.all": float(np.nanmean(np.abs(ef))),
+        "force_mae_n.p1.contact": float(np.abs(force[:, 0] - w.force[:, 0])[contact].mean()) if contact.any()
+        else float("nan"),
         "steady_acc": acc,
         "per_node_theta_mae_rad.p1": np.abs(et[:, 0]).mean(axis=0).tolist(),
         "per_node_force_mae_n.p1": np.nanmean(np.abs(ef[:, 0]), axis=0).tolist(),
@@ -67,15 +74,15 @@ def baseline_metrics(w: Windows, horizon: int) -> dict[str, float | list]:
 
 
 SUMMARY = ("theta_mae_rad.p1", "theta_rmse_rad.p1", "theta_mae_rad.all", "force_mae_n.p1", "force_rmse_n.p1",
-           "force_mae_n.all", "steady_acc")
+           "force_mae_n.all", "force_mae_n.p1.contact", "steady_acc")
 
 
 def table(rows: dict[str, dict], per_node: bool = False) -> str:
     names = list(rows)
     width = max(12, *map(len, names))
-    lines = [f"{'model':<{width}}  " + "  ".join(f"{k:>17}" for k in SUMMARY)]
+    lines = [f"{'model':<{width}}  " + "  ".join(f"{k:>22}" for k in SUMMARY)]
     for n in names:
-        lines.append(f"{n:<{width}}  " + "  ".join(f"{rows[n][k]:>17.4f}" for k in SUMMARY))
+        lines.append(f"{n:<{width}}  " + "  ".join(f"{rows[n][k]:>22.4f}" for k in SUMMARY))
     if per_node:
         lines.append("")
         lines.append(f"{'node':<12}  " + "  ".join(f"{n[:20]:>22}" for n in names) + "   (θ MAE rad / h MAE N, p=1)")
@@ -87,12 +94,12 @@ def table(rows: dict[str, dict], per_node: bool = False) -> str:
 
 
 def evaluate(checkpoints: Sequence[str], data: Sequence[str], split: str = "all", backend: str = "torch",
-             device: str = "cpu") -> dict[str, dict]:
+             device: str = "cpu", from_phase: str = "") -> dict[str, dict]:
     """{'repeat-last': …, '<model_id> (<file>)': …} figures on the chosen episodes."""
     from inference.checkpoint import load_model
     from inference.fast import make_predictor
 
-    episodes = load_episodes(data)
+    episodes = load_episodes(data, from_phase=from_phase or None)
     rows: dict[str, dict] = {}
     for path in checkpoints:
         model, ck = load_model(path)
@@ -124,6 +131,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", nargs="+", required=True, metavar="PATH", help="recordings (.mcap/.npz files or dirs)")
     p.add_argument("--split", choices=("all", "val"), default="all",
                    help="all episodes in --data, or only the checkpoint's validation episodes (default: all)")
+    p.add_argument("--from-phase", default="", metavar="PHASE",
+                   help="evaluate each demonstration from its first PHASE event on, as `glh train --from-phase` "
+                        "trains (default: whole episodes)")
     p.add_argument("--per-node", action="store_true", help="also print per-node errors")
     p.add_argument("--json", metavar="FILE", help="write the figures as JSON")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads (default: 2)")
@@ -134,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     torch.set_num_threads(args.threads)
     try:
-        rows = evaluate(args.checkpoint, args.data, args.split)
+        rows = evaluate(args.checkpoint, args.data, args.split, from_phase=args.from_phase)
     except GlhError as e:
         print(f"glh eval: {e}", file=sys.stderr)
         return 2

@@ -59,6 +59,7 @@ class TrainConfig:
     steady_weight: float = 0.1
     force_weight: float = 1.0  # weight of the force term (ĥ−h*)² against the angle term
     from_phase: str = ""  # train on each demonstration from this phase on ("" = whole episodes)
+    augment: float = 0.0  # closed-loop state perturbation strength (see perturb_inputs); 0 = off
     seed: int = 0
     device: str = "auto"
     threads: int | None = None  # torch CPU threads; None: leave torch's default
@@ -76,6 +77,8 @@ class TrainConfig:
             raise ConfigError(f"steady_weight {self.steady_weight}: must be >= 0")
         if self.force_weight < 0:
             raise ConfigError(f"force_weight {self.force_weight}: must be >= 0")
+        if not 0.0 <= self.augment <= 3.0:
+            raise ConfigError(f"augment {self.augment}: use 0 (off) to 3")
 
 
 @dataclass
@@ -95,6 +98,39 @@ def loss_fn(model: GraspModel, out: tuple[torch.Tensor, ...], batch: dict[str, t
     per_step = (et ** 2).mean(dim=-1) + force_weight * (ef ** 2).mean(dim=-1)  # (B, P) mean over nodes
     pred = (per_step * weights).sum(dim=-1).mean()  # Σ_p ω_p ·, mean over the batch
     return pred + steady_weight * F.binary_cross_entropy_with_logits(steady, batch["steady"])
+
+
+#: perturb_inputs at strength 1: θ offset std (rad), force log-scale std, slowed-history speed range
+AUG_THETA_RAD, AUG_FORCE_LOG, AUG_SLOW = 0.03, 0.2, (0.3, 1.0)
+
+
+def perturb_inputs(x: torch.Tensor, strength: float, g: torch.Generator) -> torch.Tensor:
+    """(B, M, N, 4) raw windows -> the same with half of them perturbed as a closed loop perturbs them.
+
+    A policy that only saw the demonstrator's own states drifts once the robot lags it (the robot
+    closes slower than a hand, its pads read differently). Each perturbed window (the targets are
+    left as demonstrated, so the model learns to steer back; DART-style noise injection, Laskey et
+    al. 2017):
+      - a per-node angle offset, N(0, strength·AUG_THETA_RAD), on every past step (velocity kept);
+      - with probability 1/2, a slowed history: the past approaches the newest sample at speed
+        s ~ U(AUG_SLOW) (the range widened or narrowed by strength), θ̇ scaled by s (the hand moved
+        slower than the demonstrator);
+      - a per-pad force scale exp(N(0, strength·AUG_FORCE_LOG)) (the glove on another hand reads
+        other forces)."""
+    b, m, n, _ = x.shape
+    y = x.clone()
+    theta = x[..., 1]  # (B, M, N)
+    lo, hi = AUG_SLOW
+    lo = max(0.05, hi - strength * (hi - lo))  # strength 0: no slowing
+    slow = torch.rand(b, 1, 1, generator=g) < 0.5  # (B, 1, 1)
+    s = torch.where(slow, lo + (hi - lo) * torch.rand(b, 1, 1, generator=g), torch.ones(b, 1, 1))  # (B, 1, 1)
+    last = theta[:, -1:]  # (B, 1, N)
+    theta = last - s * (last - theta)  # (B, M, N) slowed history, newest sample unchanged
+    y[..., 1] = theta + strength * AUG_THETA_RAD * torch.randn(b, 1, n, generator=g)  # (B, M, N)
+    y[..., 2] = x[..., 2] * s  # (B, M, N) θ̇
+    y[..., 3] = x[..., 3] * torch.exp(strength * AUG_FORCE_LOG * torch.randn(b, 1, n, generator=g))  # (B, M, N)
+    pick = torch.rand(b, generator=g) < 0.5  # (B,) the perturbed windows
+    return torch.where(pick[:, None, None, None], y, x) if strength > 0 else x
 
 
 def _tensors(w: Windows, device: torch.device) -> dict[str, torch.Tensor]:
@@ -153,6 +189,7 @@ def train(episodes: Sequence[Episode], model_cfg: TKSTGNConfig, cfg: TrainConfig
 
     history: list[dict[str, float]] = []
     best = (float("inf"), -1, copy.deepcopy(model.state_dict()))
+    aug_gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     n = len(w_train)
     steps = max(1, n // (cfg.batch_size * world))
     if rank == 0:
@@ -169,6 +206,8 @@ def train(episodes: Sequence[Episode], model_cfg: TKSTGNConfig, cfg: TrainConfig
         for s in bar:
             idx = torch.from_numpy(shard[s * cfg.batch_size:(s + 1) * cfg.batch_size]).to(device)
             batch = {k: v.index_select(0, idx) for k, v in data.items()}
+            if cfg.augment > 0:
+                batch["x"] = perturb_inputs(batch["x"].cpu(), cfg.augment, aug_gen).to(device)
             loss = loss_fn(net, net(batch["x"]), batch, weights, cfg.steady_weight,  # type: ignore[arg-type]
                            cfg.force_weight)
             opt.zero_grad(set_to_none=True)
@@ -241,6 +280,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--from-phase", default="", metavar="PHASE",
                    help="train on each recorded demonstration from its first `phase` event PHASE on, e.g. "
                         "closing: episodes start at the still, open pre-grasp posture (default: whole episodes)")
+    p.add_argument("--augment", type=float, default=t.augment, metavar="STRENGTH",
+                   help="perturb half the training windows as a closed loop does (angle offsets, a slowed "
+                        "history, force scale; targets as demonstrated), e.g. 1 (default: 0, off)")
     p.add_argument("--seed", type=int, default=t.seed, help="seed for split, init and batches (default: %(default)s)")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda[:i] (default: auto)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads per process")
@@ -266,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = TrainConfig(out=args.out, data=list(args.data), epochs=args.epochs, batch_size=args.batch_size,
                           lr=args.lr, patience=args.patience, val_fraction=args.val_fraction,
                           steady_weight=args.steady_weight, force_weight=args.force_weight,
-                          from_phase=args.from_phase, seed=args.seed, device=args.device,
+                          from_phase=args.from_phase, augment=args.augment, seed=args.seed, device=args.device,
                           threads=args.threads, progress=not args.no_progress)
         episodes = load_episodes(args.data, min_len=model_cfg.history + model_cfg.horizon,
                                  from_phase=args.from_phase or None)

@@ -10,6 +10,7 @@ and the metrics (recorder.metrics) are computed from those recordings.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import re
 import shlex
@@ -49,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cache-dir", default=None, metavar="DIR",
                    help="demonstrations and trained checkpoints (default: grasp-report/cache)")
     p.add_argument("--train-grasps", type=int, default=None, help="demonstrations per demonstrator and object (10)")
-    p.add_argument("--train-epochs", type=int, default=None, help="training epochs (15)")
+    p.add_argument("--train-epochs", type=int, default=None, help="training epochs (10)")
     p.add_argument("--select", type=int, default=5, help="successful attempts per object for the FEMs (S=5)")
     p.add_argument("--backend", choices=("torch", "onnx", "auto"), default="torch", help="model predictor backend")
     p.add_argument("--quick", action="store_true", help="2 objects, 2 attempts, tiny training: CI smoke test")
@@ -105,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(args.out or f"grasp-report/{plan.name}{'-quick' if args.quick else ''}")
         cache = Path(args.cache_dir or "grasp-report/cache")
         ts = P.TrainSpec.quick() if args.quick else P.TrainSpec()
-        ts = P.TrainSpec(args.train_grasps or ts.grasps, args.train_epochs or ts.epochs, args.seed, ts.demonstrators)
+        ts = dataclasses.replace(ts, grasps=args.train_grasps or ts.grasps, epochs=args.train_epochs or ts.epochs,
+                                 seed=args.seed)
         # checkpoints: given, or trained on demonstrations of the (seen) training objects
         ckpt: dict[tuple[str, tuple[str, ...]], str] = {}
         for c in plan.cells:

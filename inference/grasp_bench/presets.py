@@ -108,14 +108,30 @@ def preset(name: str, attempts: int = 15, quick: bool = False) -> Plan:
 
 @dataclass(frozen=True)
 class TrainSpec:
+    """How every learned approach of a preset is trained: the same demonstrations and the same recipe.
+
+    The recipe is the shipped checkpoint's (README "Train the default model"): each demonstration from its
+    `closing` phase on (the robot starts in the pre-grasp posture, so the still approach is left out), the
+    force term weighted 3x, Adam at 3e-4, and half the windows perturbed as a closed loop perturbs them
+    (inference.train.perturb_inputs). Every learned model gets the same recipe, so the tables compare
+    architectures."""
+
     grasps: int = 10  # demonstrations per (demonstrator, object)
-    epochs: int = 15
+    epochs: int = 10
     seed: int = 0
     demonstrators: tuple[str, ...] = DEMONSTRATORS
+    from_phase: str = "closing"
+    force_weight: float = 3.0
+    lr: float = 3e-4
+    augment: float = 1.0
 
     @classmethod
     def quick(cls) -> TrainSpec:
         return cls(grasps=2, epochs=1, demonstrators=DEMONSTRATORS[:1])
+
+    @property
+    def recipe_tag(self) -> str:
+        return f"{self.from_phase or 'all'}-fw{self.force_weight:g}-lr{self.lr:g}-aug{self.augment:g}"
 
 
 def demos_dir(cache: Path, objects: tuple[str, ...], ts: TrainSpec) -> Path:
@@ -139,7 +155,8 @@ def ensure_demos(cache: Path, objects: tuple[str, ...], ts: TrainSpec, jobs: int
 def ensure_checkpoint(model: str, cache: Path, objects: tuple[str, ...], ts: TrainSpec, jobs: int,
                       progress: bool = True) -> Path:
     """A checkpoint of `model` trained on the successful demonstrations of `objects` (cached)."""
-    path = cache / f"{model}-{'+'.join(objects)}-g{ts.grasps}-d{len(ts.demonstrators)}-e{ts.epochs}-s{ts.seed}.pt"
+    path = cache / (f"{model}-{'+'.join(objects)}-g{ts.grasps}-d{len(ts.demonstrators)}-e{ts.epochs}-s{ts.seed}"
+                    f"-{ts.recipe_tag}.pt")
     if path.exists():
         return path
     from inference.dataset import data_files, load_episodes
@@ -148,12 +165,13 @@ def ensure_checkpoint(model: str, cache: Path, objects: tuple[str, ...], ts: Tra
 
     d = ensure_demos(cache, objects, ts, jobs, progress)
     mcfg = TKSTGNConfig(model=model)
-    eps = load_episodes([d], min_len=mcfg.history + mcfg.horizon)
+    eps = load_episodes([d], min_len=mcfg.history + mcfg.horizon, from_phase=ts.from_phase or None)
     held = [e for e in eps if str(e.labels.get("success", "true")).lower() == "true"]
     eps = held if len(held) >= 2 else eps  # learn from the held demonstrations (all, if too few held)
-    cfg = TrainConfig(out=str(path), epochs=ts.epochs, patience=max(3, ts.epochs // 3), seed=ts.seed,
+    cfg = TrainConfig(out=str(path), epochs=ts.epochs, patience=max(3, ts.epochs // 3), seed=ts.seed, lr=ts.lr,
+                      force_weight=ts.force_weight, from_phase=ts.from_phase, augment=ts.augment,
                       device="cpu", progress=False)
     print(f"glh bench grasp: training {model} on {len(eps)} demonstrations of {', '.join(objects)} "
           f"({ts.epochs} epochs)", file=sys.stderr)
-    train(eps, mcfg, cfg, argv=["glh", "bench", "grasp", "(train)", model], files=data_files([d]))
+    train(eps, mcfg, cfg, argv=["glh", "bench", "grasp", "(train)", model, ts.recipe_tag], files=data_files([d]))
     return path

@@ -74,3 +74,24 @@ def test_end_to_end_from_recordings(tmp_path, checkpoint, capsys):
     assert (out / "recordings" / "tk-stgn.mcap").stat().st_size > 0
     if pytest.importorskip("matplotlib"):
         assert (out / "sr_per_object.png").exists() and (out / "key_forces_bottleS.png").exists()
+
+
+def test_preset_quick_trains_what_it_needs_then_reuses_it(tmp_path, capsys):
+    """table3 --quick: demonstrations of the seen objects, tk-stgn and act trained on them (the presets'
+    recipe), every cell run; a second run finds the checkpoints in the cache and trains nothing."""
+    cache = tmp_path / "cache"
+    argv = ["--preset", "table3", "--quick", "--jobs", "2", "--out", str(tmp_path / "rep"), "--cache-dir", str(cache),
+            "--no-progress", "--json", str(tmp_path / "t3.json")]
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert "training tk-stgn" in err and "training act" in err
+    cks = sorted(p.name for p in cache.glob("*.pt"))
+    assert len(cks) == 2 and all("closing-fw3-lr0.0003-aug1" in n for n in cks), cks
+    from inference.checkpoint import load_checkpoint
+
+    info = load_checkpoint(cache / cks[0])["train"]
+    assert info["config"]["from_phase"] == "closing" and info["config"]["augment"] == 1.0
+    fig = json.loads((tmp_path / "t3.json").read_text())
+    assert {f"grasp.table3.{a}.attempts" for a in ("human", "tk-stgn", "act", "admittance")} <= set(fig)
+    assert main(argv) == 0
+    assert "training" not in capsys.readouterr().err

@@ -109,3 +109,52 @@ def test_force_weight_scales_only_the_force_term():
     l1, l3 = (float(loss_fn(m, out, batch, w, 0.0, fw)) for fw in (1.0, 3.0))
     assert l1 > 0 and abs(l3 - 3 * l1) < 1e-5 * l3
     assert float(loss_fn(m, out, batch, w, 0.0)) == l1
+
+
+def test_perturb_inputs_keeps_clean_windows_and_perturbs_the_rest():
+    from inference.train import perturb_inputs
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(512, 4, 25, 4)
+    x[..., 1] = torch.linspace(0.0, 0.3, 4)[None, :, None]  # closing at 0.1 rad per sample
+    x[..., 2] = 1.5
+    y = perturb_inputs(x, 1.0, g)
+    changed = (y != x).flatten(1).any(dim=1)  # (B,)
+    assert 0.35 < changed.float().mean() < 0.65  # about half the windows
+    assert torch.equal(y[~changed], x[~changed]) and torch.equal(y[..., 0], x[..., 0])  # bone lengths untouched
+    step = (y[changed, -1, :, 1] - y[changed, -2, :, 1])  # (b, 25) the history's speed
+    assert step.max() <= 0.1 + 1e-5 and step.min() >= 0.0299 - 1e-5 and (step < 0.099).float().mean() > 0.3
+    assert torch.allclose(y[changed, ..., 2] / 1.5, (step / 0.1)[:, None, :].expand(-1, 4, -1), atol=1e-4)
+    assert torch.equal(perturb_inputs(x, 0.0, torch.Generator().manual_seed(0)), x)  # strength 0: identity
+    with pytest.raises(Exception, match="augment"):
+        TrainConfig(augment=-1)
+
+
+def test_augmented_training_is_seeded(episodes):
+    cfg = lambda: TrainConfig(epochs=1, seed=2, lr=1e-3, threads=1, progress=False, augment=1.0, out="")  # noqa: E731
+    a = train(episodes[:5], TKSTGNConfig(**TINY), cfg())
+    b = train(episodes[:5], TKSTGNConfig(**TINY), cfg())
+    plain = _train(episodes[:5], seed=2, epochs=1)
+    assert a.checkpoint["model_id"] == b.checkpoint["model_id"] != plain.checkpoint["model_id"]
+
+
+def test_eval_metrics_on_a_hand_made_window():
+    import numpy as np
+
+    from inference.dataset import Windows
+    from inference.evaluate import baseline_metrics, metrics
+
+    x = np.zeros((1, 4, 25, 4), np.float32)
+    x[0, -1, 3, 3] = 1.0  # pad 3 touches at 1 N
+    force = np.zeros((1, 2, 25), np.float32)
+    force[0, :, 3] = 2.0  # and reaches 2 N
+    force[0, :, 7] = 0.5  # pad 7 starts touching
+    w = Windows(x, np.zeros((1, 2, 25), np.float32), force, np.ones((1, 2, 25), bool), np.zeros((1, 25), np.float32),
+                np.zeros(1, int))
+    base = baseline_metrics(w, 2)
+    assert base["force_mae_n.p1"] == pytest.approx(1.5 / 25)  # untouched pads are exact for repeat-last
+    assert base["force_mae_n.p1.contact"] == pytest.approx(1.5 / 2)  # only the two touching pads count
+    pred = force.copy()
+    pred[0, 0, 3] = 1.8
+    m = metrics(np.zeros((1, 2, 25)), pred, np.full((1, 25), -1.0), w)
+    assert m["force_mae_n.p1.contact"] == pytest.approx(0.1) and m["steady_acc"] == 1.0
