@@ -2,19 +2,29 @@
 
     python -m deploy.faultproxy --listen 10.0.0.1:7448 --to 10.0.0.1:7447 --delay-ms 20
     python -m deploy.faultproxy --udp --listen 0.0.0.0:7448 --to 10.0.0.2:7447 --drop 0.05
+    python -m deploy.faultproxy --listen 10.0.0.1:7448 --to 127.0.0.1:7447 --control /tmp/fp.sock
+    echo cut | socat - UNIX-CONNECT:/tmp/fp.sock
 
 TCP: forwards every connection, each direction delayed by `delay_ms` (bytes
 keep their order; TCP itself never loses them); `cut()` closes every
 connection at once (a network cut: both ends see a reset/EOF) and `block`
 refuses new ones while set. UDP: forwards datagrams both ways, each dropped
-with probability `drop` and delayed by `delay_ms`. Counters: connections,
-bytes, datagrams forwarded / dropped.
+with probability `drop` and delayed by `delay_ms`; while `block` is set every
+datagram is dropped (an outage). Counters: connections, cuts, bytes,
+datagrams forwarded / dropped / blocked.
+
+`--control PATH` serves a unix socket (a path socket works across network
+namespaces, so a test in the root namespace steers a proxy inside one): one
+command per line, one JSON line back with the counters: `stats`, `cut`,
+`block`, `unblock`, `drop P`, `delay MS`.
 """
 
 from __future__ import annotations
 
 import argparse
 import heapq
+import json
+import os
 import random
 import socket
 import threading
@@ -34,6 +44,7 @@ class Counters:
     bytes: int = 0
     datagrams: int = 0
     dropped: int = 0
+    blocked: int = 0
 
 
 class _Delayer(threading.Thread):
@@ -110,6 +121,13 @@ class FaultProxy:
         self.cut()
         self._delayer.close()
         self._sock.close()
+        control = getattr(self, "_control", None)
+        if control is not None:
+            control[0].close()
+            try:
+                os.unlink(control[1])
+            except OSError:
+                pass
 
     def __enter__(self) -> FaultProxy:
         return self.start()
@@ -209,11 +227,81 @@ class FaultProxy:
             self._udp_send(data, lambda d: up.sendto(d, target))
 
     def _udp_send(self, data: bytes, send) -> None:
+        if self.block.is_set():
+            self.counters.blocked += 1
+            return
         if self.drop and self._rng.random() < self.drop:
             self.counters.dropped += 1
             return
         self.counters.datagrams += 1
         self._delayer.put(time.monotonic() + self.delay_ms / 1e3, send, data)
+
+
+    # ---- control
+    def command(self, line: str) -> dict:
+        """One control command (see the module docstring) -> the counters (+ `cut`: connections closed)."""
+        words = line.split()
+        out: dict = {}
+        if not words or words[0] == "stats":
+            pass
+        elif words[0] == "cut":
+            out["cut"] = self.cut()
+        elif words[0] == "block":
+            self.block.set()
+        elif words[0] == "unblock":
+            self.block.clear()
+        elif words[0] == "drop" and len(words) == 2:
+            self.drop = float(words[1])
+        elif words[0] == "delay" and len(words) == 2:
+            self.delay_ms = float(words[1])
+        else:
+            return {"error": f"unknown command {line.strip()!r} (stats, cut, block, unblock, drop P, delay MS)"}
+        return {**out, **self.counters.__dict__, "block": self.block.is_set(), "drop": self.drop,
+                "delay_ms": self.delay_ms}
+
+    def serve_control(self, path: str) -> None:
+        """Answer control commands on the unix socket `path` (a thread; removed at close)."""
+        if os.path.exists(path):
+            os.unlink(path)
+        srv = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        srv.bind(path)
+        srv.listen(4)
+        srv.settimeout(0.2)
+        self._control = (srv, path)
+
+        def loop() -> None:
+            while not self._stop.is_set():
+                try:
+                    c, _ = srv.accept()
+                except (TimeoutError, socket.timeout):
+                    continue
+                except OSError:
+                    return
+                with c, c.makefile("rw") as f:
+                    for line in f:
+                        try:
+                            reply = self.command(line)
+                        except ValueError as e:
+                            reply = {"error": str(e)}
+                        f.write(json.dumps(reply) + "\n")
+                        f.flush()
+
+        threading.Thread(target=loop, daemon=True).start()
+
+
+def control(path: str, line: str, timeout_s: float = 5.0) -> dict:
+    """Send one command to a proxy's --control socket -> its JSON reply."""
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as c:
+        c.settimeout(timeout_s)
+        c.connect(path)
+        c.sendall(line.encode() + b"\n")
+        buf = b""
+        while not buf.endswith(b"\n"):
+            chunk = c.recv(65536)
+            if not chunk:
+                break
+            buf += chunk
+    return json.loads(buf)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -224,9 +312,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--drop", type=float, default=0.0, help="UDP: drop probability per datagram")
     p.add_argument("--udp", action="store_true")
     p.add_argument("--cut-every", type=float, default=None, metavar="S", help="TCP: cut all connections every S s")
+    p.add_argument("--control", default=None, metavar="PATH",
+                   help="unix socket for commands: stats, cut, block, unblock, drop P, delay MS (one per line)")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the drops (default: 0)")
     a = p.parse_args(argv)
-    fp = FaultProxy(a.listen, a.to, a.delay_ms, a.drop, a.udp).start()
-    stop = threading.Event()
+    from protocol.shutdown import stop_on_signals
+
+    stop = stop_on_signals()
+    fp = FaultProxy(a.listen, a.to, a.delay_ms, a.drop, a.udp, a.seed).start()
+    if a.control:
+        fp.serve_control(a.control)
+    print(f"faultproxy {'udp' if a.udp else 'tcp'} {a.listen} -> {a.to} delay {a.delay_ms} ms drop {a.drop}"
+          + (f", control {a.control}" if a.control else ""), flush=True)
     try:
         while not stop.wait(a.cut_every or 1.0):
             if a.cut_every:
@@ -234,7 +331,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         pass
     fp.close()
-    print(fp.counters)
+    print(fp.counters, flush=True)
     return 0
 
 

@@ -9,17 +9,23 @@ Runs until Ctrl-C / SIGTERM (or --duration S).
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import threading
 
 from protocol.shutdown import stop_on_signals
-from protocol.zenoh_args import DEFAULT_ENDPOINT, add_zenoh_args, open_session
+from protocol.zenoh_args import DEFAULT_ENDPOINT, add_zenoh_args, open_session, zenoh_config_from_args
 
 
 def run(zargs: argparse.Namespace, stop: threading.Event, duration_s: float | None = None,
         ready: threading.Event | None = None) -> None:
     with open_session(zargs, router=True) as session:
-        endpoints = zargs.listen or [DEFAULT_ENDPOINT]
+        try:  # what the session was really told (a --zenoh-config file's endpoints, or the flags)
+            endpoints = json.loads(zenoh_config_from_args(zargs, router=True).get_json("listen/endpoints"))
+        except Exception:  # noqa: BLE001 - only the banner depends on it
+            endpoints = zargs.listen or [DEFAULT_ENDPOINT]
+        if isinstance(endpoints, dict):  # per-mode form: {"router": [...], ...}
+            endpoints = endpoints.get("router") or [str(endpoints)]
         print(f"glh router {session.info.zid()} listening on {', '.join(endpoints)}", file=sys.stderr, flush=True)
         if ready:
             ready.set()

@@ -20,7 +20,18 @@ own liveliness token `glh/*/alive/<role>`. An unknown peer (no certificate,
 wrong password) cannot open a session at all.
 Timestamping is on in every session, so a subscriber can attribute a sample
 to the session that published it (`sample.timestamp.get_id()`): the
-hand-controller uses that to follow one inference host.
+hand-controller uses that to follow one inference host, and with
+`--require-source` accepts targets only from a session that a router's
+admin space (read-only, enabled on routers) lists as holding the
+`glh/<rig>/alive/infer` token, which the ACL lets only `inference` hold
+(edge/hand/attribution.py). Only routers may answer queries on `@/**`: no
+role may declare a queryable or reply there, so nobody can forge the
+router's admin space.
+User/password: `glh deploy users --out DIR` writes the router's dictionary
+(`role:password` lines, mode 0600); `glh deploy render --security usrpwd
+--users FILE` puts each role's password into its config. usrpwd also works
+over `udp/` links (no TLS there: authenticated, not encrypted), e.g. a
+wearable on a lossy radio link; the router may listen on tls/ and udp/.
 """
 
 from __future__ import annotations
@@ -48,9 +59,11 @@ TOKENS: dict[str, list[str]] = {
     "wearable": ["glh/*/alive/glove"], "inference": ["glh/*/alive/infer"], "hand": ["glh/*/alive/hand"],
     "recorder": ["glh/*/alive/record"], "operator": ["glh/*/alive/operator"],
 }
-READ_MESSAGES = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query", "query", "reply",
-                 "declare_queryable"]
-ALL_MESSAGES = ["put", "delete", "liveliness_token", *READ_MESSAGES]
+READ_MESSAGES = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query", "query"]
+SERVE_MESSAGES = ["declare_queryable", "reply"]
+ALL_MESSAGES = ["put", "delete", "liveliness_token", *READ_MESSAGES, *SERVE_MESSAGES]
+#: the routers' admin space: read-only, queried by the hand-controller to attribute targets (--require-source)
+ADMINSPACE = {"enabled": True, "permissions": {"read": True, "write": False}}
 
 
 def access_control(security: str = "tls") -> dict[str, Any]:
@@ -59,10 +72,17 @@ def access_control(security: str = "tls") -> dict[str, Any]:
     rules: list[dict[str, Any]] = [
         {"id": "read", "messages": READ_MESSAGES, "flows": ["ingress", "egress"], "permission": "allow",
          "key_exprs": ["glh/**", "@/**"]},
+        # queryables and replies from a role only on glh/** (nobody forges a router's admin space on @/**);
+        # to a role also on @/** (the router's own admin-space replies)
+        {"id": "serve-in", "messages": SERVE_MESSAGES, "flows": ["ingress"], "permission": "allow",
+         "key_exprs": ["glh/**"]},
+        {"id": "serve-out", "messages": SERVE_MESSAGES, "flows": ["egress"], "permission": "allow",
+         "key_exprs": ["glh/**", "@/**"]},
         {"id": "deliver", "messages": ["put", "delete", "liveliness_token"], "flows": ["egress"],
          "permission": "allow", "key_exprs": ["glh/**"]},
+        # `**` does not match the verbatim `@` chunk: name the admin space too (routers forward its queries)
         {"id": "router-all", "messages": ALL_MESSAGES, "flows": ["ingress", "egress"], "permission": "allow",
-         "key_exprs": ["**"]},
+         "key_exprs": ["**", "@/**"]},
     ]
     for r in roles:
         if PUTS[r]:
@@ -78,7 +98,8 @@ def access_control(security: str = "tls") -> dict[str, Any]:
             subjects.append({"id": r, "usernames": [r]})
     policies: list[dict[str, Any]] = [{"id": "router", "rules": ["router-all"], "subjects": ["router"]}]
     for r in roles:
-        policies.append({"id": r, "rules": ["read", "deliver", *([f"put-{r}"] if PUTS[r] else []), f"token-{r}"],
+        policies.append({"id": r, "rules": ["read", "serve-in", "serve-out", "deliver",
+                                            *([f"put-{r}"] if PUTS[r] else []), f"token-{r}"],
                          "subjects": [r]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
@@ -105,6 +126,7 @@ def role_config(role: str, security: str = "tls", cert_dir: str = CERT_DIR, conn
     }
     if router:
         conf["listen"] = {"endpoints": listen if listen is not None else [f"{proto}/0.0.0.0:7447"]}
+        conf["adminspace"] = ADMINSPACE
     elif listen:
         conf["listen"] = {"endpoints": listen}
     if security != "none":
@@ -134,3 +156,32 @@ def write(conf: dict[str, Any], path: str | Path, header: str = "") -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(dumps(conf, header))
     return path
+
+
+def make_users(path: str | Path, roles: tuple[str, ...] = ROLES, nbytes: int = 18) -> dict[str, str]:
+    """Write the router's usrpwd dictionary (`role:password` per line, mode 0600, random passwords)."""
+    import os
+    import secrets
+
+    users = {r: secrets.token_urlsafe(nbytes) for r in roles if r != "router"}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write("".join(f"{u}:{p}\n" for u, p in users.items()))
+    os.chmod(path, 0o600)
+    return users
+
+
+def read_users(path: str | Path) -> dict[str, str]:
+    """The `user:password` lines of a dictionary file (blank lines and # comments skipped)."""
+    users: dict[str, str] = {}
+    for n, line in enumerate(Path(path).read_text().splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        user, sep, pw = line.partition(":")
+        if not sep or not user or not pw:
+            raise ValueError(f"{path}:{n}: expected user:password")
+        users[user] = pw
+    return users

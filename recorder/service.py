@@ -2,12 +2,14 @@
 
     glh record --out recordings/ --rig demo --duration 60
 
-The Zenoh callback only appends (key, payload, receive time) to a deque; the
+The Zenoh callback only appends (key, payload, receive time, timestamp) to a deque; the
 writer loop drains it in this thread, so a slow disk never stalls the bus and
 nothing is dropped on the recorder's side. Files are named
 `<prefix>-<YYYYmmdd-HHMMSS>-<part>.mcap` (prefix: the rig, or `glh`) and
 rotate by size or duration between two messages, so no message straddles a
-boundary; episodes and seq tracking continue into the next part. A status
+boundary; episodes and seq tracking continue into the next part. Seq gaps
+are tracked per publisher (the Zenoh id in each sample's timestamp), so two
+inference hosts publishing the same target key are not counted as gaps. A status
 line on stderr every second: rate, totals, gaps, flagged, backlog, file size.
 SIGINT/SIGTERM stop the loop; the backlog is written and both files are
 finalised before returning.
@@ -117,9 +119,9 @@ class _Session:
         self.t_opened = time.monotonic()
         self.part += 1
 
-    def write(self, key: str, payload: bytes, t_ns: int) -> None:
+    def write(self, key: str, payload: bytes, t_ns: int, source: str | None = None) -> None:
         assert self.writer is not None
-        self.writer.write(key, payload, t_ns)
+        self.writer.write(key, payload, t_ns, source)
         cfg = self.cfg
         if (cfg.rotate_mb and self.writer.size_bytes >= cfg.rotate_mb * 1e6) or (
                 cfg.rotate_s and time.monotonic() - self.t_opened >= cfg.rotate_s):
@@ -163,11 +165,12 @@ def run(cfg: RecordConfig, zargs: argparse.Namespace, stop: threading.Event | No
     from protocol.zenoh_args import open_session
 
     stop = stop or threading.Event()
-    inbox: deque[tuple[str, bytes, int]] = deque()
+    inbox: deque[tuple[str, bytes, int, object]] = deque()
     now_ns = time.time_ns
 
-    def on_sample(sample: object) -> None:  # zenoh thread: keep it minimal
-        inbox.append((str(sample.key_expr), sample.payload.to_bytes(), now_ns()))  # type: ignore[attr-defined]
+    def on_sample(sample: object) -> None:  # zenoh thread: keep it minimal (the timestamp names the publisher)
+        inbox.append((str(sample.key_expr), sample.payload.to_bytes(), now_ns(),  # type: ignore[attr-defined]
+                      sample.timestamp))  # type: ignore[attr-defined]
 
     session = _Session(cfg)
     try:
@@ -218,15 +221,15 @@ def _close_quietly(session: _Session) -> RecordResult:
         return session.result
 
 
-def _drain(inbox: deque[tuple[str, bytes, int]], session: _Session, max_messages: int | None,
+def _drain(inbox: deque[tuple[str, bytes, int, object]], session: _Session, max_messages: int | None,
            everything: bool = False) -> int:
     n = 0
     pop = inbox.popleft
     while inbox and (everything or n < 5000):
         if max_messages and session.totals().messages >= max_messages and not everything:
             break
-        key, payload, t_ns = pop()
-        session.write(key, payload, t_ns)
+        key, payload, t_ns, ts = pop()
+        session.write(key, payload, t_ns, None if ts is None else str(ts.get_id()))  # type: ignore[attr-defined]
         n += 1
     return n
 

@@ -12,6 +12,10 @@ channel). Nothing is dropped: a payload that fails to decode is stored on its
 channel all the same and *flagged* by an `Event(kind="error")` on the
 recorder's own channel `recorder/event` naming key, channel sequence and
 reason; a `seq` gap on a key becomes an `Event(kind="gap")` there too.
+`seq` is per publisher: `write(..., source=ID)` (the recorder passes the
+publishing session's Zenoh id from the sample's timestamp) tracks one seq per
+(key, source), so two inference hosts on the same `target` key are two
+streams, not false gaps; the gap event names the source.
 
 Checking a payload costs either a header check (msgpack map, known schema
 that belongs on the key, version, rig, `seq`, `t_capture_ns`: ~3 µs) or the
@@ -159,7 +163,8 @@ class SessionWriter:
         self.episodes = continue_from.episodes.carry_over() if continue_from else EpisodeTracker()
         self._channels: dict[str, _Channel] = {}
         self._schemas: dict[str, int] = {}
-        self._last_seq: dict[str, int] = dict(continue_from._seq_state()) if continue_from else {}
+        # (key, publisher) -> the seq last seen; publisher None: unknown (all such messages of a key are one stream)
+        self._last_seq: dict[tuple[str, str | None], int] = dict(continue_from._seq_state()) if continue_from else {}
         self._closed = False
         self._failed: OSError | None = None
         self._t_flush = time.monotonic()
@@ -193,8 +198,11 @@ class SessionWriter:
         self.close()
 
     # -- writing ---------------------------------------------------------------------------
-    def write(self, key: str, payload: bytes, log_time_ns: int) -> None:
-        """Store one payload received on `key` at `log_time_ns`; raise RecorderError when the disk fails."""
+    def write(self, key: str, payload: bytes, log_time_ns: int, source: str | None = None) -> None:
+        """Store one payload received on `key` at `log_time_ns`; raise RecorderError when the disk fails.
+
+        `source` names the publisher (its Zenoh session id) when known: seq gaps are tracked per (key, source).
+        """
         if self._closed:
             raise RecorderError(f"{self.path}: write after close")
         ch = self._channels.get(key) or self._new_channel(key)
@@ -219,7 +227,7 @@ class SessionWriter:
             self._recorder_event(ch.rig, "error", log_time_ns, {
                 "key": key, "sequence": str(ch.sequence - 1), "reason": hdr.reason[:240]})
         else:
-            self._check_seq(key, ch, hdr.seq, log_time_ns)  # type: ignore[arg-type]
+            self._check_seq(key, ch, hdr.seq, log_time_ns, source)  # type: ignore[arg-type]
             if isinstance(msg, Event):
                 self.episodes.on_event(msg, log_time_ns)
         if self._rrd is not None:
@@ -252,20 +260,21 @@ class SessionWriter:
         if self._rrd is not None:
             self._rrd.flush()
 
-    def _check_seq(self, key: str, ch: _Channel, seq: int, log_time_ns: int) -> None:
-        last = self._last_seq.get(key)
-        self._last_seq[key] = seq
+    def _check_seq(self, key: str, ch: _Channel, seq: int, log_time_ns: int, source: str | None = None) -> None:
+        last = self._last_seq.get((key, source))
+        self._last_seq[(key, source)] = seq
         if last is None or seq == last + 1:
             return
+        src = {"source": source} if source is not None else {}
         if seq > last + 1:
             missing = seq - last - 1
             self.stats.gaps += 1
             self.stats.missing += missing
             self._recorder_event(ch.rig, "gap", log_time_ns, {
-                "key": key, "expected_seq": str(last + 1), "got_seq": str(seq), "missing": str(missing)})
+                "key": key, "expected_seq": str(last + 1), "got_seq": str(seq), "missing": str(missing), **src})
         else:  # the publisher restarted (or duplicated): note it, it is not a loss
             self._recorder_event(ch.rig, "info", log_time_ns, {
-                "key": key, "what": "seq went back", "last_seq": str(last), "got_seq": str(seq)})
+                "key": key, "what": "seq went back", "last_seq": str(last), "got_seq": str(seq), **src})
 
     def _recorder_event(self, rig: str | None, kind: str, t_ns: int, labels: dict[str, str]) -> None:
         ch = self._recorder_channel
@@ -298,7 +307,7 @@ class SessionWriter:
         cid = self._guard(lambda: self._mcap.register_channel(topic, MESSAGE_ENCODING, schema_id, meta))
         return _Channel(cid, rig)
 
-    def _seq_state(self) -> dict[str, int]:
+    def _seq_state(self) -> dict[tuple[str, str | None], int]:
         return dict(self._last_seq)
 
     def _guard(self, fn: Callable[[], Any]) -> Any:

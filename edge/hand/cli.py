@@ -44,6 +44,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--accept-model", action="append", default=None, metavar="NAME",
                    help=f"accept targets from this model, repeatable (default: {', '.join(DEFAULT_MODELS)}); "
                         "'*' accepts any")
+    p.add_argument("--require-source", action=argparse.BooleanOptionalAction, default=False,
+                   help="accept targets only from sessions that a router lists as holding the inference role's "
+                        "liveliness token (glh/<rig>/alive/infer); others are dropped and counted as unattributed. "
+                        "On in deploy/roles/hand.toml; needs a router (client mode), not a peer-to-peer setup "
+                        "(default: off)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     p.add_argument("--max-commands", type=int, default=None, metavar="N", help="stop after N commands")
     d = p.add_argument_group("driver", "how to reach the hand")
@@ -68,6 +73,7 @@ def config_from_args(a: argparse.Namespace):
         profile=a.profile, driver=a.driver,
         controller=ControllerConfig(rig=a.rig, policy=a.policy, rate_hz=a.rate, watchdog_periods=a.watchdog_periods,
                                     accept_models=() if "*" in models else models, duration_s=a.duration,
+                                    require_source=a.require_source,
                                     max_commands=a.max_commands),
         driver_config=DriverConfig(port=a.port, baudrate=a.baud, hand_id=a.hand_id, can_interface=a.can_interface,
                                    can_channel=a.can_channel, timeout_s=a.timeout, retries=a.retries))

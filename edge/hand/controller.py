@@ -4,7 +4,11 @@
 
 `Inbox` takes raw payloads (from Zenoh callbacks or a test), decodes and
 validates them and keeps the latest Target and GloveSample of its rig; every
-rejected message is counted by reason and never reaches a driver.
+rejected message is counted by reason and never reaches a driver. With
+`require_source` a Target counts only when its publisher (the Zenoh id of the
+publishing session) is in `Inbox.attributed`, the set of sessions that hold
+the inference role's liveliness token (kept by edge/hand/attribution.py);
+any other target is dropped as `unattributed`.
 `HandController.step()` turns (target, sample, hand state) into one set-point
 through a policy (`model`: the hybrid mapping; `admittance`: the paper's
 baseline) and the safety rules, which hold whatever the policy says:
@@ -72,6 +76,7 @@ class ControllerConfig:
     force_drop_fraction: float = 0.15
     accept_models: tuple[str, ...] = DEFAULT_MODELS  # empty: accept any model name
     failover_grace_s: float = 0.02  # a standby inference host's newer target wins when the followed one is this late
+    require_source: bool = False  # accept only targets whose publisher holds an inference liveliness token
     duration_s: float | None = None
     max_commands: int | None = None
 
@@ -114,6 +119,11 @@ class Inbox:
         self.last_capture_ns = -1  # t_capture_ns of the newest accepted target
         self.standby: Counter[str] = Counter()
         self.switches: list[tuple[float, str | None, str]] = []  # (monotonic time, from, to)
+        # require_source: the publishers attributed to the inference role; on_unattributed(source) is called for
+        # every target from anyone else (the attribution refreshes its view: a new inference host is let in)
+        self.attributed: frozenset[str] = frozenset()
+        self.on_unattributed: Callable[[str | None], None] | None = None
+        self.unattributed: Counter[str] = Counter()  # publisher (or '?') -> targets dropped
 
     def _drop(self, key: str, reason: str) -> None:
         self.dropped[reason.split(":")[0]] += 1
@@ -133,6 +143,16 @@ class Inbox:
             return False
         if msg.rig != self.cfg.rig:
             self._drop(key, f"other rig: message for {msg.rig!r}")
+            return False
+        if isinstance(msg, Target) and self.cfg.require_source and (source is None or source not in self.attributed):
+            who = source or "?"
+            self.unattributed[who] += 1
+            self.dropped["unattributed"] += 1
+            if self.unattributed[who] in (1, 10) or self.unattributed[who] % 1000 == 0:  # a flood must not flood the log
+                log.warning("dropped %s: unattributed: publisher %s holds no %s token (%d so far)", key, who,
+                            "inference", self.unattributed[who])
+            if self.on_unattributed is not None:
+                self.on_unattributed(source)
             return False
         if isinstance(msg, Target) and self.cfg.accept_models and msg.model not in self.cfg.accept_models \
                 and model_family(msg.model) not in self.cfg.accept_models:
@@ -195,7 +215,7 @@ class PolicyFn(Protocol):
 def model_policy(ctl: HandController, target: Target | None, sample: GloveSample,
                  measured_n: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
     """Hybrid mapping of the next-step prediction, with the steady-grasp latch. -> (increment, force limit, why)."""
-    p = ctl.profile
+    p = ctl.arrays
     assert target is not None
     c = hybrid_increment(p.gamma_theta, p.gamma_h, target.angle_rad[0], sample.angle_rad,
                          target.force_n[0], sample.force_n, sample.pad_valid, sample.kinematics_valid)  # (C,)
@@ -214,7 +234,7 @@ def model_policy(ctl: HandController, target: Target | None, sample: GloveSample
 def admittance_policy(ctl: HandController, target: Target | None, sample: GloveSample,
                       measured_n: np.ndarray) -> tuple[np.ndarray, np.ndarray, str]:
     """Paper §V-C: each finger closes independently under position control, closure capped, to 80 % torque."""
-    p, a = ctl.profile, ctl.profile.admittance
+    p, a = ctl.arrays, ctl.profile.admittance
     want_n = np.minimum(a.torque_fraction * p.force_max_n, p.force_ceiling_n)  # (C,)
     cap = p.open_position + a.closure_cap * (p.closed_position - p.open_position)  # (C,)
     room = (cap - ctl.setpoint) * p.direction  # (C,) >= 0 while below the cap
@@ -228,11 +248,28 @@ POLICY_TABLE: dict[str, PolicyFn] = {"model": model_policy, "admittance": admitt
 
 # ---- the controller ------------------------------------------------------------------
 
+class ProfileArrays:
+    """The (C,) views of a (frozen) HandProfile, computed once: the profile rebuilds them on every access,
+    which cost the control step half its time. Read-only."""
+
+    def __init__(self, profile: HandProfile):
+        self.gamma_theta, self.gamma_h = profile.gamma_theta, profile.gamma_h
+        self.actuator_names = profile.actuator_names
+        for name in ("lo", "hi", "open_position", "closed_position", "direction", "force_ceiling_n", "force_max_n",
+                     "max_step", "blocked"):
+            a = np.array(getattr(profile, name))
+            a.setflags(write=False)
+            setattr(self, name, a)
+        self.backoff_n = 1.1 * self.force_ceiling_n
+        self.backoff_step = -self.direction * 0.25 * self.max_step
+
+
 class HandController:
     """Safety-wrapped set-point computation for one hand; holds the current set-point."""
 
     def __init__(self, profile: HandProfile, cfg: ControllerConfig, driver_measures_force: bool = True):
         self.profile, self.cfg = profile, cfg
+        self.arrays = ProfileArrays(profile)
         self.policy = POLICY_TABLE[cfg.policy]
         self.setpoint = profile.open_position.copy()  # (C,)
         self.steady_ref_n: np.ndarray | None = None  # (C,) forces when the steady latch closed
@@ -240,7 +277,7 @@ class HandController:
 
     def measured_force(self, sample: GloveSample, state: DriverState | None) -> np.ndarray:
         """(C,) N: the largest valid pad force of each actuator's nodes, or the driver's reading if higher."""
-        f = node_force(self.profile.gamma_h, sample.force_n, sample.pad_valid)
+        f = node_force(self.arrays.gamma_h, sample.force_n, sample.pad_valid)
         if state is not None and self.uses_driver_force:
             measured = np.array([s != STATUS_UNMEASURED for s in state.status])
             f = np.where(measured, np.maximum(f, np.abs(state.force_n)), f)
@@ -249,24 +286,26 @@ class HandController:
     def step(self, target: Target | None, sample: GloveSample,
              state: DriverState | None) -> tuple[np.ndarray, np.ndarray, str]:
         """One control period -> ((C,) set-point, (C,) force limit N, reason). Never exceeds the profile."""
-        p = self.profile
+        p = self.arrays
         measured = self.measured_force(sample, state)
         c, force_limit, reason = self.policy(self, target, sample, measured)
-        c = np.nan_to_num(np.asarray(c, np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+        c = np.asarray(c, np.float64)
+        c = np.where(np.isfinite(c), c, 0.0)  # NaN / inf: no move
         at_ceiling = measured >= p.force_ceiling_n
         c = np.where(at_ceiling, c - closing_part(c, p.direction), c)  # no closing at the ceiling
-        over = measured > 1.1 * p.force_ceiling_n
-        c = np.where(over, -p.direction * 0.25 * p.max_step, c)  # back off above 110 %
+        over = measured > p.backoff_n
+        c = np.where(over, p.backoff_step, c)  # back off above 110 %
         c = np.where(p.blocked, 0.0, c)
         sp = apply_increment(self.setpoint, c, p.max_step, p.lo, p.hi)
         sp = np.where(p.blocked, p.open_position, sp)
-        limit = np.clip(np.nan_to_num(force_limit, nan=0.0), 0.0, p.force_ceiling_n)
+        force_limit = np.asarray(force_limit, np.float64)
+        limit = np.clip(np.where(np.isnan(force_limit), 0.0, force_limit), 0.0, p.force_ceiling_n)
         self.setpoint = sp
         return sp.copy(), limit, reason + (" (ceiling)" if at_ceiling.any() else "")
 
     def reset_to(self, setpoint: np.ndarray) -> None:
         """After a safe state: continue from where the hand was left."""
-        self.setpoint = self.profile.clamp(np.asarray(setpoint, np.float64))
+        self.setpoint = np.clip(np.asarray(setpoint, np.float64), self.arrays.lo, self.arrays.hi)
         self.steady_ref_n = None
 
 

@@ -58,6 +58,9 @@ def run(cfg: HandConfig, zargs: argparse.Namespace, stop: threading.Event | None
     import zenoh
 
     stop = stop or threading.Event()
+    # the control loop gets the GIL within 0.5 ms (not the default 5 ms) of a target's arrival when a Zenoh
+    # callback thread holds it
+    sys.setswitchinterval(min(sys.getswitchinterval(), 5e-4))
     profile = load_profile(cfg.profile)
     ctl_cfg = cfg.controller
     if profile.steady is not None:  # the profile's steady-latch thresholds (set for the model it is driven by)
@@ -77,7 +80,7 @@ def run(cfg: HandConfig, zargs: argparse.Namespace, stop: threading.Event | None
             with lock:
                 msg.seq = seq[key]  # type: ignore[attr-defined]
                 seq[key] += 1
-                pubs[key].put(codec.encode(msg))
+                pubs[key].put(codec.encode(msg, validate=False))  # built (validated) by the loop just now
 
         def on(kind: type[Message]):
             return lambda s: inbox.offer(str(s.key_expr), s.payload.to_bytes(), kind)
@@ -101,6 +104,11 @@ def run(cfg: HandConfig, zargs: argparse.Namespace, stop: threading.Event | None
                 session.declare_subscriber(keys.estop(rig), lambda s: inbox.trigger_estop(
                     f"estop on {s.key_expr}"))]
         token = session.liveliness().declare_token(keys.alive(rig, "hand"))
+        attribution = None
+        if ctl_cfg.require_source:  # targets only from holders of the inference token (edge/hand/attribution.py)
+            from edge.hand.attribution import SourceAttribution
+
+            attribution = SourceAttribution(session, rig, inbox)
         quiet = threading.Event()
         status = threading.Thread(target=_status, args=(cfg, inbox, driver, stats, quiet), daemon=True)
         ctl = HandController(profile, ctl_cfg, driver_measures_force=driver.measures_force)
@@ -114,6 +122,8 @@ def run(cfg: HandConfig, zargs: argparse.Namespace, stop: threading.Event | None
             for s in subs:
                 s.undeclare()
             quiet.set()
+            if attribution is not None:
+                attribution.close()
             token.undeclare()
             driver.safe()  # now, so the safe command is on the wire; the `with` applies it again (idempotent)
             emit_safe(emit, ctl, driver, rig, profile.name, "shutdown")

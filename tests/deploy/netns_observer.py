@@ -9,6 +9,7 @@ import sys
 import threading
 import time
 
+import msgpack
 import zenoh
 
 from protocol import codec
@@ -23,6 +24,11 @@ def observe(conf: str, rig: str, out: str) -> None:
         rec = {"t": time.monotonic(), "key": key, "src": str(s.timestamp.get_id()) if s.timestamp else None}
         if b.startswith(b"INTRUDER"):
             rec["intruder"] = True
+        elif key.endswith(("/glove/sample", "/target")):  # the publisher's seq: losses are counted per source
+            try:
+                rec["seq"] = msgpack.unpackb(b).get("seq")
+            except Exception:  # noqa: BLE001
+                rec["bad"] = "undecodable"
         elif key.endswith("/command"):
             try:
                 m = codec.decode(b, key)

@@ -8,6 +8,7 @@ Root only (ip netns); skipped with the reason otherwise.
 """
 
 import json
+import math
 import os
 import shutil
 import signal
@@ -50,10 +51,18 @@ class Net:
     def __init__(self, hosts: list[str]):
         self.tag = uuid.uuid4().hex[:5]
         self.core = f"glh{self.tag}c"
-        self.hosts = {h: (f"glh{self.tag}{h[:4]}", i + 1) for i, h in enumerate(hosts)}
+        self.hosts = {h: (f"glh{self.tag}{i + 1}{h[:4]}", i + 1) for i, h in enumerate(hosts)}
         self.procs: list[subprocess.Popen] = []
 
     def __enter__(self):
+        try:
+            self._make()
+        except BaseException:
+            self.__exit__()  # remove what was made before the failure
+            raise
+        return self
+
+    def _make(self) -> None:
         sh("ip", "netns", "add", self.core)
         sh("ip", "-n", self.core, "link", "set", "lo", "up")
         for ns, i in self.hosts.values():
@@ -65,7 +74,6 @@ class Net:
             sh("ip", "-n", ns, "addr", "add", f"10.77.{i}.2/24", "dev", b)
             sh("ip", "-n", ns, "link", "set", b, "up")
             sh("ip", "-n", ns, "link", "set", "lo", "up")
-        return self
 
     def __exit__(self, *exc):
         for p in self.procs:
@@ -156,7 +164,7 @@ def test_hosts_tls_acl_failover_watchdog_recorder(tmp_path, checkpoint):
         obs_file = L / "obs.jsonl"
         obs = net.run("hand", ["tests/deploy/netns_observer.py", "observe", cfg("operator", "hand"), rig,
                                str(obs_file)], L / "obs.log")
-        hand = net.glh("hand", ["hand", "--rig", rig, "--profile", "sim", "--driver", "ideal",
+        hand = net.glh("hand", ["hand", "--rig", rig, "--profile", "sim", "--driver", "ideal", "--require-source",
                                 "--zenoh-config", cfg("hand", "hand")], L / "hand.log")
         rec_args = ["record", "--out", str(L / "rec"), "--rig", rig, "--no-rrd", "--flush", "0.2",
                     "--zenoh-config", cfg("recorder", "recorder")]
@@ -274,3 +282,226 @@ def test_hosts_tls_acl_failover_watchdog_recorder(tmp_path, checkpoint):
         parts = sorted((L / "rec").glob("*.mcap"))
         print("recordings:", [p.name for p in parts])
         assert len(parts) >= 2, parts
+
+
+def _safe_spans(cmds: list[dict]) -> list[tuple[float, float | None]]:
+    """(t of a safe command, t of the next non-safe command or None) for every entry into the safe state."""
+    spans, t_safe = [], None
+    for c in cmds:
+        if c["safe"] and t_safe is None:
+            t_safe = c["t"]
+        elif not c["safe"] and t_safe is not None:
+            spans.append((t_safe, c["t"]))
+            t_safe = None
+    return spans + ([(t_safe, None)] if t_safe is not None else [])
+
+
+def test_lossy_udp_wearable_tcp_cuts_usrpwd_two_publishers(tmp_path, checkpoint):
+    """User/password site (TLS + usrpwd; the wearable on udp/ through the fault proxy: 5 % drop, +20 ms each
+    way), two inference hosts on one target key, the hand with --require-source, the recorder; then the
+    wearable over TLS through the TCP proxy, whose connection is cut mid-session (with and without an outage)."""
+    from deploy.certs import make_certs
+    from deploy.faultproxy import control
+    from deploy.zenoh_roles import make_users, role_config, write
+    from recorder.read import Recording
+    from recorder.writer import RECORDER_TOPIC
+
+    hosts = ["wearable", "infa", "infb", "hand", "recorder"]
+    rig = "ns2"
+    L = tmp_path
+    with Net(hosts) as net:
+        certs, users = L / "certs", L / "users.txt"
+        make_certs(certs, ("router",), sans={"router": [net.router_ip(h) for h in hosts]})
+        pw = make_users(users)
+        wip = net.router_ip("wearable")
+
+        def cfg(role, host, ep=None):
+            conf = role_config(role, "usrpwd", cert_dir=str(certs), password=pw[role],
+                               connect=[ep or f"tls/{net.router_ip(host)}:7447"])
+            return str(write(conf, L / f"{host}-{role}-{abs(hash(ep))}.json5"))
+
+        rconf = write(role_config("router", "usrpwd", cert_dir=str(certs), users_file=str(users),
+                                  listen=["tls/0.0.0.0:7447", "udp/0.0.0.0:7449"]), L / "r.json5")
+        udp_ctl, tcp_ctl = str(L / "udp.sock"), str(L / "tcp.sock")
+        t_start = time.monotonic()
+        live = [net.glh(None, ["router", "--zenoh-config", str(rconf)], L / "router.log"),
+                net.run(None, ["-m", "deploy.faultproxy", "--udp", "--listen", f"{wip}:7450", "--to", "127.0.0.1:7449",
+                               "--drop", "0.05", "--delay-ms", "20", "--control", udp_ctl], L / "udp-proxy.log"),
+                net.run(None, ["-m", "deploy.faultproxy", "--listen", f"{wip}:7448", "--to", "127.0.0.1:7447",
+                               "--delay-ms", "20", "--control", tcp_ctl], L / "tcp-proxy.log")]
+        obs_file = L / "obs.jsonl"
+        live.append(net.run("hand", ["tests/deploy/netns_observer.py", "observe", cfg("operator", "hand"), rig,
+                                     str(obs_file)], L / "obs.log"))
+        live.append(net.glh("hand", ["hand", "--rig", rig, "--profile", "sim", "--driver", "ideal", "--require-source",
+                                     "--zenoh-config", cfg("hand", "hand")], L / "hand.log"))
+        live.append(net.glh("recorder", ["record", "--out", str(L / "rec"), "--rig", rig, "--no-rrd", "--flush", "0.2",
+                                         "--zenoh-config", cfg("recorder", "recorder")], L / "rec.log"))
+        for h in ("infa", "infb"):
+            live.append(net.glh(h, ["infer", "--checkpoint", str(checkpoint), "--threads", "1",
+                                    "--zenoh-config", cfg("inference", h)], L / f"{h}.log"))
+        glove_args = ["glove", "--source", "synthetic", "--rig", rig, "--no-raw", "--zenoh-config"]
+        glove = net.glh("wearable", glove_args + [cfg("wearable", "wearable", f"udp/{wip}:7450")], L / "glove-udp.log")
+        live.append(glove)
+
+        def recs(kind, since=0.0, until=math.inf):
+            return [r for r in read(obs_file) if r["key"].endswith(kind) and since <= r["t"] <= until]
+
+        def commands(since=0.0, until=math.inf, safe=None):
+            return [r for r in recs("/command", since, until) if safe is None or r.get("safe") == safe]
+
+        srcs = lambda: {r["src"] for r in recs("/target")}  # noqa: E731
+        try:
+            wait_for(lambda: len(commands(safe=False)) >= 15 and len(srcs()) >= 2, 90,
+                     "commands over the lossy UDP link, targets from both inference hosts", live)
+            print(f"\nup in {time.monotonic() - t_start:.1f} s")
+            # --- 5 % drop + 20 ms delay on the wearable's UDP link: count what is lost, watch the hand
+            t0 = time.monotonic()
+            wait_for(lambda: (lambda s: len(s) >= 2 and s[-1] - s[0] >= 150)(
+                sorted(r["seq"] for r in recs("/glove/sample", t0))), 30, "150 glove samples over UDP", live)
+            t1 = time.monotonic()
+            seqs = sorted({r["seq"] for r in recs("/glove/sample", t0, t1)})
+            sent, got = seqs[-1] - seqs[0] + 1, len(seqs)
+            lost = sent - got
+            udp = control(udp_ctl, "stats")
+            win = commands(t0, t1)
+            spans = _safe_spans(win)
+            print(f"UDP 5 % drop + 20 ms: {lost} of {sent} glove samples lost ({100 * lost / sent:.1f} %), proxy "
+                  f"dropped {udp['dropped']} of {udp['dropped'] + udp['datagrams']} datagrams; the hand went safe "
+                  f"{len(spans)} times, resumed after {[round((b - a) * 1e3) for a, b in spans if b]} ms")
+            assert lost >= 1, "5 % drop lost nothing: is the wearable really on the UDP proxy?"
+            assert lost <= 0.15 * sent
+            # a lost sample costs the hand that sample and the inference host's history refill (M=4 samples)
+            n_live = len([c for c in win if not c["safe"]])
+            assert n_live >= got - 5 * (lost + 1), f"the hand followed only {n_live} of {got} samples"
+            assert all(b is not None for a, b in spans[:-1]), "the hand did not resume after a loss"
+            udp_src = recs("/glove/sample", t0, t1)[-1]["src"]
+
+            # --- the wearable over TLS through the TCP proxy; its connection is cut mid-session
+            glove.send_signal(signal.SIGINT)
+            glove.wait(10)
+            live.remove(glove)
+            glove = net.glh("wearable", glove_args + [cfg("wearable", "wearable", f"tls/{wip}:7448")],
+                            L / "glove-tcp.log")
+            live.append(glove)
+            t_back = time.monotonic()
+            wait_for(lambda: len(commands(t_back, safe=False)) >= 10, 30, "commands over the TCP proxy", live)
+            tcp_src = recs("/glove/sample", t_back)[-1]["src"]
+            # (a) cut + outage: no new connection for 1 s
+            control(tcp_ctl, "block")
+            cut = control(tcp_ctl, "cut")
+            t_cut = time.monotonic()
+            assert cut["cut"] >= 1, cut
+            safe = wait_for(lambda: commands(t_cut, safe=True), 5, "safe state after the cut", live)[0]
+            last_in = max(r["t"] for r in recs("/glove/sample") + recs("/target") if r["t"] <= safe["t"])
+            cut_safe_s = safe["t"] - last_in
+            time.sleep(1.0)  # the outage itself (the stimulus, not a wait for a result)
+            assert not commands(safe["t"] + 1e-6, safe=False), "commands during the outage"
+            control(tcp_ctl, "unblock")
+            t_unblock = time.monotonic()
+            first = wait_for(lambda: commands(t_unblock, safe=False), 20, "resume after the outage", live)[0]
+            outage_recovery_s = first["t"] - t_unblock
+            # (b) a bare cut: the wearable reconnects at once
+            wait_for(lambda: len(commands(first["t"], safe=False)) >= 10, 10, "steady again", live)
+            cut2 = control(tcp_ctl, "cut")
+            t_cut2 = time.monotonic()
+            first2 = wait_for(lambda: [c for c in commands(t_cut2, safe=False)
+                                       if any(s["t"] > t_cut2 for s in recs("/glove/sample", t_cut2, c["t"]))],
+                              20, "resume after a bare cut", live)[0]
+            cut_recovery_s = first2["t"] - t_cut2
+            tcp = control(tcp_ctl, "stats")
+            print(f"TCP cut + 1 s outage: safe {cut_safe_s * 1e3:.0f} ms after the last input, commands again "
+                  f"{outage_recovery_s * 1e3:.0f} ms after the link returned; bare cut ({cut2['cut']} connection): "
+                  f"commands again after {cut_recovery_s * 1e3:.0f} ms; proxy {tcp['connections']} connections, "
+                  f"{tcp['cuts']} cuts")
+            assert cut_safe_s <= 2 * PERIOD + 0.03
+            assert outage_recovery_s < 10 and cut_recovery_s < 10
+            t_end = time.monotonic()
+            wait_for(lambda: commands(t_end, safe=False), 10, "commands at the end", live)
+        finally:
+            for p in list(live):
+                if p.poll() is None:
+                    p.send_signal(signal.SIGINT)
+            for p in list(live):
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+            for f in sorted(L.glob("*.log")):
+                print(f"--- {f.name}\n" + "\n".join(f.read_text().splitlines()[-4:]))
+        rcs = {Path(p.args[-1]).name: p.returncode for p in live if "observe" not in p.args}
+        assert all(rc == 0 for rc in rcs.values()), rcs
+        # --- the recorder: gaps per publisher, recorded as events naming key and source
+        rec = Recording(L / "rec")
+        gaps = [e.labels for _k, _t, e in rec.messages(RECORDER_TOPIC) if e.kind == "gap"]
+        back = [e.labels for _k, _t, e in rec.messages(RECORDER_TOPIC) if e.labels.get("what") == "seq went back"]
+        missing = lambda key, src: sum(int(g["missing"]) for g in gaps  # noqa: E731
+                                       if g["key"].endswith(key) and g.get("source") == src)
+        print(f"recorder: {len(gaps)} gap events; glove over UDP missing {missing('/glove/sample', udp_src)}, over "
+              f"TCP {missing('/glove/sample', tcp_src)}; target gaps {[g for g in gaps if g['key'].endswith('/target')]}")
+        assert missing("/glove/sample", udp_src) >= lost  # the whole UDP phase, the observer's window within it
+        assert missing("/glove/sample", tcp_src) >= 5  # the 1 s outage (15 Hz) at least, partly
+        assert not [g for g in gaps + back if g["key"].endswith("/target")], \
+            "two inference hosts on one key gave false gaps"
+
+
+def test_two_sites_routers_linked(tmp_path, checkpoint):
+    """Two sites, each a namespace with its own router (mutual TLS + ACL) and clients on loopback; site B's
+    router connects to site A's over a WAN link through the fault proxy (+20 ms each way). The glove and an
+    inference host at site B, the hand (--require-source: the token holder is at the other site) and an
+    observer at site A: samples, targets and commands cross; an intruder at site B gets no command across."""
+    from deploy.certs import make_certs
+    from deploy.zenoh_roles import role_config, write
+
+    rig = "ns3"
+    L = tmp_path
+    with Net(["sitea", "siteb"]) as net:
+        a_ip, wan_ip = f"10.77.{net.hosts['sitea'][1]}.2", net.router_ip("siteb")
+        certs = L / "certs"
+        make_certs(certs, sans={"router": ["127.0.0.1", a_ip, wan_ip]})
+        local = "tls/127.0.0.1:7447"
+
+        def cfg(role, site, **kw):
+            kw.setdefault("connect", [local])
+            return str(write(role_config(role, cert_dir=str(certs), **kw), L / f"{site}-{role}.json5"))
+
+        live = [net.glh("sitea", ["router", "--zenoh-config", cfg("router", "sitea", connect=[],
+                                                                 listen=["tls/0.0.0.0:7447"])], L / "router-a.log"),
+                net.run(None, ["-m", "deploy.faultproxy", "--listen", f"{wan_ip}:7448", "--to", f"{a_ip}:7447",
+                               "--delay-ms", "20"], L / "wan-proxy.log"),
+                net.glh("siteb", ["router", "--zenoh-config", cfg("router", "siteb", connect=[f"tls/{wan_ip}:7448"],
+                                                                 listen=[local])], L / "router-b.log")]
+        obs_file = L / "obs.jsonl"
+        live += [net.run("sitea", ["tests/deploy/netns_observer.py", "observe", cfg("operator", "sitea"), rig,
+                                   str(obs_file)], L / "obs.log"),
+                 net.glh("sitea", ["hand", "--rig", rig, "--profile", "sim", "--driver", "ideal", "--require-source",
+                                   "--zenoh-config", cfg("hand", "sitea")], L / "hand.log"),
+                 net.glh("siteb", ["infer", "--checkpoint", str(checkpoint), "--threads", "1",
+                                   "--zenoh-config", cfg("inference", "siteb")], L / "infer.log"),
+                 net.glh("siteb", ["glove", "--source", "synthetic", "--rig", rig, "--no-raw",
+                                   "--zenoh-config", cfg("wearable", "siteb")], L / "glove.log")]
+        try:
+            t0 = time.monotonic()
+            wait_for(lambda: [r for r in read(obs_file) if r["key"].endswith("/command") and not r["safe"]][9:], 90,
+                     "commands at site A driven by the glove and inference at site B", live)
+            print(f"\ntwo sites: commands after {time.monotonic() - t0:.1f} s")
+            keys_seen = {r["key"].rsplit("/", 1)[-1] for r in read(obs_file)}
+            assert {"sample", "target", "command"} <= keys_seen, keys_seen
+            p = net.run("siteb", ["tests/deploy/netns_observer.py", "intrude", cfg("recorder", "siteb-intruder"),
+                                  rig, "50", str(L / "intr.json")], L / "intr.log")
+            p.wait(30)
+            res = json.loads((L / "intr.json").read_text())
+            assert res["opened"] and res["sent"] == 200, res
+            n = len(read(obs_file))
+            wait_for(lambda: len(read(obs_file)) >= n + 30, 10, "traffic after the intrusion", live)
+            assert not [r for r in read(obs_file) if r.get("intruder")], "an intruder's put crossed the sites"
+        finally:
+            for p in list(live):
+                if p.poll() is None:
+                    p.send_signal(signal.SIGINT)
+            for p in list(live):
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+            for f in sorted(L.glob("*.log")):
+                print(f"--- {f.name}\n" + "\n".join(f.read_text().splitlines()[-3:]))

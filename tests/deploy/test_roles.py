@@ -80,3 +80,38 @@ def test_inbox_follows_one_source_and_fails_over():
     assert ib.followed == "A"
     ib.poll(time.monotonic() + 0.05)
     assert ib.followed == "B" and ib.target.t_capture_ns == 3 and len(ib.switches) == 1
+
+
+def test_faultproxy_udp_drop_block_and_control(tmp_path):
+    from deploy.faultproxy import control
+
+    srv = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    srv.bind(("127.0.0.1", 0))
+    srv.settimeout(2)
+    with FaultProxy("127.0.0.1:0", "127.0.0.1:%d" % srv.getsockname()[1], drop=0.2, udp=True, seed=1) as fp:
+        ctl = str(tmp_path / "fp.sock")
+        fp.serve_control(ctl)
+        c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        for i in range(200):
+            c.sendto(b"%d" % i, fp._sock.getsockname())
+        st = control(ctl, "stats")
+        deadline = time.monotonic() + 5
+        while st["datagrams"] + st["dropped"] < 200 and time.monotonic() < deadline:
+            st = control(ctl, "stats")
+        got = 0
+        srv.settimeout(0.5)
+        try:
+            while got < st["datagrams"]:
+                srv.recvfrom(100)
+                got += 1
+        except TimeoutError:
+            pass
+        assert got == st["datagrams"] and 20 <= st["dropped"] <= 60 and got + st["dropped"] == 200, st
+        assert control(ctl, "block")["block"] is True
+        c.sendto(b"x", fp._sock.getsockname())
+        deadline = time.monotonic() + 5
+        while control(ctl, "stats")["blocked"] < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        r = control(ctl, "unblock")
+        assert r["blocked"] == 1 and r["block"] is False
+        assert control(ctl, "drop 0")["drop"] == 0.0 and "error" in control(ctl, "fly")

@@ -133,6 +133,35 @@ def test_gap_and_restart_events(tmp_path: Path) -> None:
     assert [(e.kind, e.labels.get("missing")) for e in evs] == [("gap", "2"), ("info", None)]
 
 
+def test_seq_gaps_are_per_publisher(tmp_path: Path) -> None:
+    """Two inference hosts put the same target key, each with its own seq: interleaved, no false gaps; a real
+    loss in one of them is one gap naming that publisher; rotation carries the per-publisher state over."""
+    path = tmp_path / "two.mcap"
+    m = every_message("r1", T0)[0]
+    key = "glh/r1/glove/sample"
+    with SessionWriter(path) as w:
+        t = T0
+        for seq_a, seq_b in ((0, 100), (1, 101), (2, 102), (3, 105), (4, 106)):  # B loses 103, 104
+            for seq, src in ((seq_a, "a1"), (seq_b, "b2")):
+                m.seq, t = seq, t + 1
+                w.write(key, codec.encode(m), t, source=src)
+        assert (w.stats.gaps, w.stats.missing) == (1, 2)
+        with SessionWriter(tmp_path / "two-1.mcap", continue_from=w) as w2:
+            for seq, src in ((5, "a1"), (107, "b2"), (9, "a1")):  # A then loses 6..8 in the next part
+                m.seq, t = seq, t + 1
+                w2.write(key, codec.encode(m), t, source=src)
+            assert (w2.stats.gaps, w2.stats.missing) == (1, 3)
+    evs = [(e.kind, e.labels.get("source"), e.labels.get("missing")) for _k, _t, e in Recording(path).messages(
+        RECORDER_TOPIC)]
+    assert evs == [("gap", "b2", "2")]
+    # without sources (the old wire: one stream per key) the same interleaving is all gaps and restarts
+    with SessionWriter(tmp_path / "nosrc.mcap") as w3:
+        for seq in (0, 100, 1, 101):
+            m.seq = seq
+            w3.write(key, codec.encode(m), T0 + seq)
+    assert w3.stats.gaps == 2
+
+
 def test_truncated_file_gives_prefix_and_recovers(tmp_path: Path) -> None:
     path = tmp_path / "t.mcap"
     sent = _write_session(path, episodes=3, samples=20, flush_every_s=0.0 + 0.01, chunk_size=4096)

@@ -168,6 +168,9 @@ def test_watchdog_safe_state_within_two_periods():
         assert loop.driver.safe_applied.wait(2.0)
         dt_s = (loop.driver.safe_times_ns[-1] - t_last) / 1e9
         assert dt_s <= 2 * loop.cfg.period_s, f"safe state after {dt_s * 1e3:.1f} ms"
+        t_end = time.monotonic() + 2.0  # go_safe emits the event just after driver.safe(): wait for it, bounded
+        while not any(e.kind == "watchdog" for e in loop.events) and time.monotonic() < t_end:
+            time.sleep(0.002)
         assert any(e.kind == "watchdog" for e in loop.events)
         np.testing.assert_array_equal(loop.driver.position, loop.p.open_position)
         # stale data does not resume; fresh data does
