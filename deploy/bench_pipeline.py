@@ -9,8 +9,13 @@ Three measurements in one run, each against the same local router:
 2. pipeline: `glh glove --source synthetic` -> `glh infer` -> `glh hand --driver ideal`, one rig
    at --rate Hz for --samples samples; P-Time = the command's t_command_ns - t_capture_ns
    (the glove's clock and the hand's clock are the same clock here), and glove -> target;
-3. load: --rigs N rigs at 15 Hz from one publisher process into `glh infer`: targets per sample
-   (drops) and glove -> target latency p50 / p99.
+3. load: --rigs N rigs at 15 Hz from one publisher process into `glh infer`: every rig's targets
+   are matched to the samples sent (a sample whose window is full and that got no target is missed),
+   and glove -> target latency (capture -> target received here) p50 / p99 / max.
+
+The measuring process only stores (arrival time, payload) in its Zenoh callbacks and decodes after
+the run, so the observer does not compete with the pipeline for the CPU. Children's stderr goes to
+--logs (default: a temporary folder, removed).
 
 The checkpoint is a freshly initialised tk-stgn unless --checkpoint is given (latency does not
 depend on the weights). Targets (SPEC §11): glove -> command <= 2 ms median, <= 5 ms p99.
@@ -47,8 +52,60 @@ def _pct(a: list[float]) -> dict[str, float]:
             "n": int(x.size)}
 
 
+class Tap:
+    """Zenoh callback that keeps (arrival time.time_ns(), key, payload); decoded after the run."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[int, str, bytes]] = []
+        self.cond = threading.Condition()
+
+    def __call__(self, s) -> None:
+        self.rows.append((time.time_ns(), str(s.key_expr), s.payload.to_bytes()))
+        if len(self.rows) % 64 == 0:
+            with self.cond:
+                self.cond.notify_all()
+
+    def wait_for(self, n: int, deadline: float, quiet_s: float | None = None) -> None:
+        """Until n rows, the monotonic deadline, or (quiet_s) no new row for quiet_s seconds."""
+        last, t_last = -1, time.monotonic()
+        with self.cond:
+            while len(self.rows) < n and time.monotonic() < deadline:
+                if len(self.rows) != last:
+                    last, t_last = len(self.rows), time.monotonic()
+                elif quiet_s is not None and time.monotonic() - t_last >= quiet_s:
+                    return
+                self.cond.wait(min(0.05, max(deadline - time.monotonic(), 0.0)))
+
+    def decode(self, kind):
+        return [(t, codec.decode(p, k, expect=kind)) for t, k, p in self.rows]
+
+
+_LOGS: Path | None = None  # where children's stderr goes (main() sets it)
+
+
+def _spawn(role: str, *args: str) -> subprocess.Popen:
+    """`glh ROLE ARGS`, stderr to a log file in _LOGS, else nowhere (a pipe nobody reads could fill and block)."""
+    if _LOGS is None:
+        return spawn_glh(role, *args, stderr=subprocess.DEVNULL)
+    f = open(_LOGS / f"{role}-{time.monotonic_ns()}.log", "w")
+    try:
+        return spawn_glh(role, *args, stderr=f)
+    finally:
+        f.close()  # the child has its own descriptor
+
+
+MODES = ("peer", "client")
+_MODE = "peer"  # how every process of the bench meets the others (main() sets it from --mode)
+
+
 def _client(endpoint: str) -> argparse.Namespace:
-    return zenoh_args("client", connect=[endpoint], no_multicast=True)
+    """Session args of this process: --mode peer (what `glh up` runs: peers that find each other through the
+    router and then talk directly) or client (every message through the router)."""
+    return zenoh_args(_MODE, connect=[endpoint], no_multicast=True)
+
+
+def _zflags(endpoint: str) -> list[str]:
+    return ["--mode", _MODE, "--connect", endpoint, "--no-multicast"]
 
 
 def _wait_infer_ready(z, timeout_s: float = 120.0) -> None:
@@ -89,7 +146,7 @@ def bench_pingpong(endpoint: str, n: int) -> dict[str, float]:
 
     rtt: list[float] = []
     got = threading.Event()
-    child = subprocess.Popen([sys.executable, "-m", "deploy.bench_pipeline", "--echo", endpoint],
+    child = subprocess.Popen([sys.executable, "-m", "deploy.bench_pipeline", "--echo", endpoint, "--mode", _MODE],
                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         assert child.stdout and child.stdout.readline().strip() == "READY", "echo process did not start"
@@ -119,53 +176,51 @@ def bench_pingpong(endpoint: str, n: int) -> dict[str, float]:
 
 # -- 2. the pipeline ---------------------------------------------------------------------------
 def bench_pipeline(endpoint: str, checkpoint: Path, samples: int, rate_hz: float) -> dict[str, dict]:
+    """glove -> target -> command for `samples` glove samples of one rig at rate_hz.
+
+    -> {"command": glove -> command (t_command_ns - t_capture_ns), "target": glove -> target
+        (t_infer_ns - t_capture_ns)}: p50/p99/max over the first `samples` glove samples (the glove
+    sends a short tail after them, so the last measured ones are not the end of its stream), n = how
+    many of those samples got a command / a target (n < samples: the pipeline coalesced or lost some)."""
     rig = "benchpipe"
-    zflags = ["--mode", "client", "--connect", endpoint, "--no-multicast"]
-    commands: list[float] = []
-    targets: list[float] = []
-    done = threading.Event()
+    zflags = _zflags(endpoint)
     hand_up = threading.Event()
-
-    def on_command(s) -> None:
-        c = codec.decode(s.payload.to_bytes(), str(s.key_expr), expect=Command)
-        if not c.safe and c.t_capture_ns:
-            commands.append((c.t_command_ns - c.t_capture_ns) / 1e6)
-            if len(commands) >= samples:
-                done.set()
-
-    def on_target(s) -> None:
-        t = codec.decode(s.payload.to_bytes(), str(s.key_expr), expect=Target)
-        targets.append((t.t_infer_ns - t.t_capture_ns) / 1e6)
-
+    cmd_tap, tgt_tap, glove_tap = Tap(), Tap(), Tap()
+    tail = max(int(rate_hz), 10)
     with open_session(_client(endpoint)) as z:
-        z.declare_subscriber(keys.command(rig), on_command)
-        z.declare_subscriber(keys.target(rig), on_target)
+        z.declare_subscriber(keys.command(rig), cmd_tap)
+        z.declare_subscriber(keys.target(rig), tgt_tap)
+        z.declare_subscriber(keys.glove_sample(rig), glove_tap)
         z.liveliness().declare_subscriber(keys.alive(rig, "hand"), lambda s: hand_up.set())
-        infer = spawn_glh("infer", "--checkpoint", str(checkpoint), "--threads", "1", *zflags)
-        hand = spawn_glh("hand", "--rig", rig, "--profile", "inspire-right", "--driver", "ideal",
-                    "--rate", str(rate_hz), *zflags)
+        infer = _spawn("infer", "--checkpoint", str(checkpoint), "--threads", "1", *zflags)
+        hand = _spawn("hand", "--rig", rig, "--profile", "inspire-right", "--driver", "ideal",
+                      "--rate", str(rate_hz), *zflags)
         glove = None
         try:
             if not hand_up.wait(60):
                 raise RuntimeError("the hand-controller did not come up")
             _wait_infer_ready(z)
-            glove = spawn_glh("glove", "--source", "synthetic", "--rig", rig, "--rate", str(rate_hz), "--no-raw",
-                         "--max-samples", str(samples + int(rate_hz * 2)), *zflags)
-            # done when enough commands arrived, or the glove finished and the pipeline went quiet
-            threading.Thread(target=_quiet_after_exit, args=(glove, commands, done), daemon=True).start()
-            done.wait(samples / rate_hz + 30)
+            glove = _spawn("glove", "--source", "synthetic", "--rig", rig, "--rate", str(rate_hz), "--no-raw",
+                           "--max-samples", str(samples + tail), *zflags)
+            # bounded: until a command per sample arrived, or the pipeline went quiet after the glove ended
+            deadline = time.monotonic() + (samples + tail) / rate_hz + 30
+            while glove.poll() is None and time.monotonic() < deadline:
+                cmd_tap.wait_for(samples + tail, min(deadline, time.monotonic() + 0.5))
+            cmd_tap.wait_for(samples + tail, deadline, quiet_s=1.0)
         finally:
             stop_all((glove, hand, infer))
-    return {"command": _pct(commands[:samples]), "target": _pct(targets[:samples])}
-
-
-def _quiet_after_exit(proc: subprocess.Popen, counted: list, done: threading.Event, quiet_s: float = 0.5) -> None:
-    proc.wait()
-    n = -1
-    while not done.is_set() and len(counted) != n:
-        n = len(counted)
-        done.wait(quiet_s)
-    done.set()
+    # the measured samples: the glove's seq 0 .. samples-1
+    keep = {g.t_capture_ns for _, g in glove_tap.decode(GloveSample) if g.seq < samples}
+    cmds = [c for _, c in cmd_tap.decode(Command)]
+    by_c = {c.t_capture_ns: c for c in cmds if not c.safe and c.t_capture_ns in keep}
+    by_t = {t.t_capture_ns: t for _, t in tgt_tap.decode(Target) if t.t_capture_ns in keep}
+    out_c = _pct([(c.t_command_ns - c.t_capture_ns) / 1e6 for c in by_c.values()])
+    out_t = _pct([(t.t_infer_ns - t.t_capture_ns) / 1e6 for t in by_t.values()])
+    out_c["samples"] = out_t["samples"] = len(keep)
+    # the hand's watchdog (1.5 control periods: 6 ms at 250 Hz) sent the safe state this often: each entry
+    # costs the samples until fresh data arrives their command
+    out_c["safe_commands"] = sum(c.safe and c.reason != "shutdown" for c in cmds)
+    return {"command": out_c, "target": out_t}
 
 
 # -- 3. many rigs ------------------------------------------------------------------------------
@@ -182,55 +237,72 @@ def load_publisher_main(endpoint: str, rigs: int, seconds: float) -> int:
         rng = np.random.default_rng(0)
         base = [GloveSample.example(r) for r in names]
         period, t0 = 1 / 15, time.monotonic()
-        n_ticks = int(seconds * 15)
+        n_ticks, late = int(seconds * 15), 0
         for k in range(n_ticks):
             delay = t0 + k * period - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
+            late += delay < -period  # this tick started more than a period late: the publisher fell behind
             for s, pub in zip(base, pubs):
                 s.seq = k
-                s.t_capture_ns = time.time_ns()
                 s.angle_rad = rng.uniform(0, 1, 25).astype(np.float32)
+                s.t_capture_ns = time.time_ns()
                 pub.put(codec.encode(s))
-        print(f"SENT {n_ticks * rigs}", flush=True)
+        print(f"SENT {n_ticks * rigs} {n_ticks} {late}", flush=True)
         sys.stdin.readline()
     return 0
 
 
 def bench_load(endpoint: str, checkpoint: Path, rigs: int, seconds: float) -> dict[str, float]:
-    lat: list[float] = []
-    lock = threading.Lock()
+    """`rigs` rigs at 15 Hz for `seconds` into one `glh infer`.
 
-    def on_target(s) -> None:
-        t = codec.decode(s.payload.to_bytes(), str(s.key_expr), expect=Target)
-        if t.rig == "warmup":
-            return
-        with lock:
-            lat.append((time.time_ns() - t.t_capture_ns) / 1e6)
+    Every rig's sample k (seq k) whose window is full (k >= M - 1) is owed a target with that sample's
+    t_capture_ns; `missed` counts those that did not come within 5 s of the last sample sent, per rig,
+    `extra` targets that match no owed sample (there should be none)."""
+    from inference.checkpoint import load_model
 
+    history = load_model(str(checkpoint))[0].cfg.history
+    tap = Tap()
+    names = [f"load{i:03d}" for i in range(rigs)]
     with open_session(_client(endpoint)) as z:
-        z.declare_subscriber(keys.target("*"), on_target)
-        infer = spawn_glh("infer", "--checkpoint", str(checkpoint), "--threads", "1", "--mode", "client",
-                     "--connect", endpoint, "--no-multicast")
+        subs = [z.declare_subscriber(keys.target(r), tap) for r in names]  # not the warm-up rig
+        infer = _spawn("infer", "--checkpoint", str(checkpoint), "--threads", "1", *_zflags(endpoint))
         pub = subprocess.Popen([sys.executable, "-m", "deploy.bench_pipeline", "--load-publisher", endpoint,
-                                "--load-rigs", str(rigs), "--load-seconds", str(seconds)],
+                                "--load-rigs", str(rigs), "--load-seconds", str(seconds), "--mode", _MODE],
                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         try:
             assert pub.stdout and pub.stdout.readline().strip() == "READY", "load publisher did not start"
             _wait_infer_ready(z)
             pub.stdin.write("go\n")  # type: ignore[union-attr]
             pub.stdin.flush()  # type: ignore[union-attr]
-            sent = int(pub.stdout.readline().split()[1])
-            t_end = time.monotonic() + 5.0
-            expected = sent - rigs * 3  # the first M-1 samples of each rig fill its window
-            while time.monotonic() < t_end and len(lat) < expected:
-                time.sleep(0.05)
+            line = pub.stdout.readline().split()
+            if not line or line[0] != "SENT":
+                raise RuntimeError(f"load publisher failed: {line}")
+            sent, ticks, late = (int(v) for v in line[1:4])
+            expected = rigs * max(ticks - (history - 1), 0)  # the first M-1 samples of a rig fill its window
+            tap.wait_for(expected, time.monotonic() + 5.0)
         finally:
             if pub.stdin:
                 pub.stdin.close()
             stop_all((pub, infer))
+            for sub in subs:
+                sub.undeclare()
+    rows = tap.decode(Target)
+    got: dict[str, set[int]] = {r: set() for r in names}
+    lat: list[float] = []
+    extra = 0
+    for t_rx, t in rows:
+        if t.t_capture_ns in got[t.rig]:
+            extra += 1  # a second target for the same sample
+            continue
+        got[t.rig].add(t.t_capture_ns)
+        lat.append((t_rx - t.t_capture_ns) / 1e6)
+    received = sum(map(len, got.values()))
     out = _pct(lat)
-    out.update(sent=sent, targets=len(lat), expected=expected, dropped=max(expected - len(lat), 0))
+    per_rig_missed = [max(ticks - (history - 1) - len(g), 0) for g in got.values()]
+    out.update(sent=sent, expected=expected, targets=received, missed=max(expected - received, 0),
+               missed_fraction=max(expected - received, 0) / expected if expected else float("nan"),
+               rigs_missing_any=sum(m > 0 for m in per_rig_missed), extra=extra, publisher_late_ticks=late)
     return out
 
 
@@ -254,34 +326,47 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--pings", type=int, default=2000, help="ping-pong round trips (default: 2000)")
     p.add_argument("--checkpoint", type=Path, default=None, help="model to serve (default: untrained tk-stgn)")
     p.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the figures as flat JSON")
+    p.add_argument("--logs", type=Path, default=None, metavar="DIR",
+                   help="keep the child processes' stderr here (default: a temporary folder, removed)")
+    p.add_argument("--mode", choices=MODES, default="peer",
+                   help="zenoh mode of every process: peer (default, as `glh up` runs them: direct links after "
+                        "meeting at the router) or client (every message through the router)")
+    p.add_argument("--skip", default="", help="comma-separated parts to skip: pingpong,pipeline,load")
     p.add_argument("--echo", help=argparse.SUPPRESS)
     p.add_argument("--load-publisher", help=argparse.SUPPRESS)
     p.add_argument("--load-rigs", type=int, help=argparse.SUPPRESS)
     p.add_argument("--load-seconds", type=float, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
+    global _MODE, _LOGS
+    _MODE = a.mode
     if a.echo:
         return echo_main(a.echo)
     if a.load_publisher:
         return load_publisher_main(a.load_publisher, a.load_rigs, a.load_seconds)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = spawn_glh("router", "--listen", endpoint, "--no-multicast")
+    skip = {x for x in a.skip.split(",") if x}
     figures: dict[str, float] = {}
-    try:
-        with tempfile.TemporaryDirectory(prefix="glh-pipe-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="glh-pipe-") as tmp:
+        _LOGS = a.logs or Path(tmp)
+        _LOGS.mkdir(parents=True, exist_ok=True)
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        router = _spawn("router", "--listen", endpoint, "--no-multicast")
+        try:
             ck = a.checkpoint or _checkpoint(Path(tmp) / "tk-stgn.pt")
-            print("ping-pong …", file=sys.stderr, flush=True)
-            for k, v in bench_pingpong(endpoint, a.pings).items():
-                figures[f"pipeline.zenoh_pingpong.oneway.{k}"] = v
-            print(f"pipeline: {a.samples} samples at {a.rate:g} Hz …", file=sys.stderr, flush=True)
-            for hop, stats in bench_pipeline(endpoint, ck, a.samples, a.rate).items():
-                for k, v in stats.items():
-                    figures[f"pipeline.glove_to_{hop}.{k}"] = v
-            for n in (int(x) for x in a.rigs.split(",") if x):
+            if "pingpong" not in skip:
+                print("ping-pong …", file=sys.stderr, flush=True)
+                for k, v in bench_pingpong(endpoint, a.pings).items():
+                    figures[f"pipeline.zenoh_pingpong.oneway.{k}"] = v
+            if "pipeline" not in skip:
+                print(f"pipeline: {a.samples} samples at {a.rate:g} Hz …", file=sys.stderr, flush=True)
+                for hop, stats in bench_pipeline(endpoint, ck, a.samples, a.rate).items():
+                    for k, v in stats.items():
+                        figures[f"pipeline.glove_to_{hop}.{k}"] = v
+            for n in (int(x) for x in a.rigs.split(",") if x and "load" not in skip):
                 print(f"load: {n} rigs at 15 Hz …", file=sys.stderr, flush=True)
                 for k, v in bench_load(endpoint, ck, n, a.load_s).items():
                     figures[f"pipeline.load_{n}rigs.glove_to_target.{k}"] = v
-    finally:
-        stop_all((router,))
+        finally:
+            stop_all((router,))
     p50 = figures.get("pipeline.glove_to_command.p50_ms", float("nan"))
     base = figures.get("pipeline.zenoh_pingpong.oneway.p50_ms", float("nan"))
     figures["pipeline.glove_to_command.p50_over_pingpong_ratio"] = p50 / base if base else float("nan")

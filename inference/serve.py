@@ -4,9 +4,12 @@
     glh infer --checkpoint tk-stgn.pt --device cuda --mode client --connect tcp/10.0.0.2:7447
 
 Subscribes to `glh/*/glove/sample`, keeps a window of the last M samples per
-rig, and at every tick runs the model once on the batch of rigs that got a
-new sample since the last tick (a rig seen for the first time is picked up on
-the fly). Publishes `glh/<rig>/target` (protocol.messages.Target: P-step θ̂
+rig and runs the model as soon as a sample completes a window: when the
+service is idle the forward starts on that one sample at once; samples that
+arrive while a forward runs are batched into the next one (a rig seen for the
+first time is picked up on the fly). One thread decodes, batches, runs the
+model and publishes; the Zenoh callback only queues the payload, so the two
+never fight over the GIL. Publishes `glh/<rig>/target` (protocol.messages.Target: P-step θ̂
 and ĥ, steady_prob = mean over nodes of σ(b̂), `t_capture_ns` of the newest
 sample, the checkpoint's model id) and holds the liveliness token
 `glh/<rig>/alive/infer` for every rig it serves (dropped after --rig-timeout
@@ -96,6 +99,11 @@ class WindowBank:
         if rig not in self.rigs:
             self.rigs[rig] = RigWindow(deque(maxlen=self.history))
         return self.rigs[rig]
+
+    def is_pending(self, rig: str) -> bool:
+        """rig has a full window that no forward has taken yet."""
+        w = self.rigs.get(rig)
+        return w is not None and w.pending
 
     def reset(self, rig: str) -> None:
         with self.lock:
@@ -205,15 +213,25 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
     model, ck = load_model(cfg.checkpoint)
     model_id = ck["model_id"]
     predict = make_predictor(model, cfg.backend, cfg.device, cfg.threads)  # type: ignore[arg-type]
+    for b in sorted({1, min(cfg.max_batch, 32), cfg.max_batch}):  # first calls allocate: not on a rig's time
+        predict(np.zeros((b, model.cfg.history, model.cfg.n_nodes, 4), np.float32))
     bank = WindowBank(model.cfg.history)
     st = ServiceStats()
     log.info("infer: %s (%s) on %s/%s, window M=%d, horizon P=%d", model_id, model.cfg.model, predict.backend,
              predict.device, model.cfg.history, model.cfg.horizon)
 
-    def on_sample(sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
+    # (key, payload) as received, decoded by the loop; bounded (~1 s of 200 rigs): under overload the oldest go,
+    # and the seq gap they leave resets their rig's window (counted in gaps)
+    inq: deque[tuple[str, bytes]] = deque(maxlen=16 * cfg.max_batch)
+    wake = threading.Event()
+
+    def on_sample(sample: zenoh.Sample) -> None:  # a Zenoh thread: hold the GIL as briefly as possible
+        inq.append((str(sample.key_expr), sample.payload.to_bytes()))
+        wake.set()
+
+    def ingest(key: str, payload: bytes) -> None:
         try:
-            msg = codec.decode(sample.payload.to_bytes(), key, expect=GloveSample)
+            msg = codec.decode(payload, key, expect=GloveSample)
         except DecodeError as e:
             try:
                 rig = keys.parse(key).rig
@@ -232,7 +250,18 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
         t_status, n_status = t_start + cfg.status_every_s, 0
         try:
             while not stop.is_set():
-                if bank.ready.wait(0.05):
+                wake.clear()
+                if not inq and not bank.ready.is_set():
+                    wake.wait(0.05)
+                # what arrived since the last forward is one batch; a second sample of a rig whose window is
+                # still pending waits for the next one, so every sample gets its target (no coalescing)
+                for _ in range(len(inq)):
+                    key, payload = inq[0]
+                    if bank.is_pending(key.split("/", 2)[1] if key.count("/") >= 2 else key):
+                        break
+                    inq.popleft()
+                    ingest(key, payload)
+                if bank.ready.is_set():
                     rigs, x, ts, seqs = bank.take(cfg.max_batch)
                     if rigs:
                         t0 = time.perf_counter()
@@ -240,13 +269,15 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
                         st.forward_ms.append((time.perf_counter() - t0) * 1e3)
                         for tgt in make_targets(rigs, seqs, ts, model_id, theta, force, steady):
                             if tgt.rig not in publishers:
-                                # reliable, like the glove's samples: a lost target trips the hand's watchdog
+                                # reliable, like the glove's samples: a lost target trips the hand's watchdog;
+                                # not express: a lone target leaves at once all the same, and a batch's
+                                # targets share writes (~4 µs a put instead of ~70)
                                 publishers[tgt.rig] = session.declare_publisher(
-                                    keys.target(tgt.rig), express=True,
+                                    keys.target(tgt.rig), express=False,
                                     congestion_control=zenoh.CongestionControl.BLOCK)
                                 tokens[tgt.rig] = session.liveliness().declare_token(keys.alive(tgt.rig, "infer"))
                                 log.info("infer: serving rig %s", tgt.rig)
-                            publishers[tgt.rig].put(codec.encode(tgt))
+                            publishers[tgt.rig].put(codec.encode(tgt, validate=False))  # built just now
                             st.ptime_ms.append((time.time_ns() - tgt.t_capture_ns) / 1e6)
                             st.per_rig[tgt.rig] = st.per_rig.get(tgt.rig, 0) + 1
                         st.targets += len(rigs)
@@ -304,6 +335,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    # the GIL is handed over within 0.5 ms (not the default 5 ms) when a Zenoh thread waits for it
+    sys.setswitchinterval(5e-4)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(name)s: %(message)s")
     try:
         cfg = InferConfig(checkpoint=args.checkpoint, device=args.device, backend=args.backend, threads=args.threads,

@@ -24,7 +24,7 @@ import numpy as np
 
 from protocol import keys
 from protocol.errors import DecodeError, KeyExprError
-from protocol.messages import BY_SCHEMA, Event, GloveSample, Message, RawMocapFrame, RawTactileFrame
+from protocol.messages import BY_SCHEMA, Event, message_fields, GloveSample, Message, RawMocapFrame, RawTactileFrame
 from protocol.messages import Command, HandState, Target
 
 M = TypeVar("M", bound=Message)
@@ -51,29 +51,58 @@ def schema_for_key(key_expr: str) -> type[Message] | None:
 
 @lru_cache(maxsize=None)
 def _fields(cls: type[Message]) -> tuple[dataclasses.Field, ...]:
-    return tuple(dataclasses.fields(cls))  # type: ignore[arg-type]
+    return message_fields(cls)
+
+
+@lru_cache(maxsize=None)
+def _layout(cls: type[Message]) -> tuple[tuple[str, str], ...]:
+    """(field name, kind) of every field, in declaration order: the encoder's plan."""
+    return tuple((f.name, f.metadata["kind"]) for f in message_fields(cls))
 
 
 def _mask_to_int(mask: np.ndarray) -> int:
-    return int(sum(1 << i for i, v in enumerate(mask) if v))
+    return int.from_bytes(np.packbits(np.asarray(mask, dtype=bool), bitorder="little").tobytes(), "little")
 
 
-def encode(msg: Message) -> bytes:
-    """Serialise a (valid) message; raises ValueError if the message is invalid."""
-    msg.validate()
+def _int_to_mask(v: int, n: int) -> np.ndarray:
+    bits = np.frombuffer(v.to_bytes((n + 7) // 8, "little"), dtype=np.uint8)
+    return np.unpackbits(bits, count=n, bitorder="little").astype(bool)
+
+
+def encode(msg: Message, validate: bool = True) -> bytes:
+    """Serialise a (valid) message; raises ValueError if the message is invalid.
+
+    Validation runs here too, because fields may have been reassigned since construction.
+    `validate=False` is for a message built (so validated) by the caller just now and not changed
+    since but for an integer `seq` (the services' own targets and commands): it saves the second pass.
+    """
+    if validate:
+        msg.validate()
     out: dict[str, Any] = {"schema": msg.SCHEMA, "v": msg.VERSION}
-    for f in _fields(type(msg)):
-        v = getattr(msg, f.name)
-        kind = f.metadata["kind"]
-        if kind == "array":
-            out[f.name] = np.ascontiguousarray(v, dtype="<f4").tobytes()
+    for name, kind in _layout(type(msg)):
+        v = getattr(msg, name)
+        if kind == "array":  # validate() left a float32 ndarray: native order is little-endian on every glh host
+            out[name] = (v if v.flags.c_contiguous and _LITTLE else np.ascontiguousarray(v, dtype="<f4")).tobytes()
         elif kind == "mask":
-            out[f.name] = _mask_to_int(v)
+            out[name] = _mask_to_int(v)
         elif kind in ("strings", "ints"):
-            out[f.name] = list(v)
+            out[name] = list(v)
         else:
-            out[f.name] = v
+            out[name] = v
     return msgpack.packb(out, use_bin_type=True)
+
+
+_LITTLE = np.dtype(np.float32).byteorder == "=" and np.little_endian
+
+
+@lru_cache(maxsize=None)
+def _array_plan(f: dataclasses.Field) -> tuple[tuple, int, int | None]:
+    """(shape, floats per row, total floats or None for a variable leading dimension) of an array field."""
+    shape = f.metadata["shape"]
+    inner = 1
+    for s in shape[1:]:
+        inner *= s
+    return shape, inner, (None if shape[0] is None else inner * shape[0])
 
 
 def _decode_field(f: dataclasses.Field, v: Any) -> Any:
@@ -82,27 +111,36 @@ def _decode_field(f: dataclasses.Field, v: Any) -> Any:
     if kind == "array":
         if not isinstance(v, (bytes, bytearray)):
             raise ValueError(f"{f.name}: expected float32 bytes, got {type(v).__name__}")
-        shape = m["shape"]
-        inner = int(np.prod([s for s in shape[1:]], dtype=np.int64)) if len(shape) > 1 else 1
+        shape, inner, want = _array_plan(f)
         if len(v) % 4:
             raise ValueError(f"{f.name}: {len(v)} bytes is not a whole number of float32")
         n = len(v) // 4
-        a = np.frombuffer(v, dtype="<f4").astype(np.float32)
-        if shape[0] is None:
+        a = np.frombuffer(v, dtype="<f4")
+        if want is None:
             if n % inner:
                 raise ValueError(f"{f.name}: {n} floats do not fill rows of {inner}")
-            return a.reshape((n // inner, *shape[1:]))
-        want = int(np.prod(shape))
-        if n != want:
+            shape = (n // inner, *shape[1:])
+        elif n != want:
             raise ValueError(f"{f.name}: {n} floats, expected {want} for shape {shape}")
-        return a.reshape(shape)
+        return a.astype(np.float32).reshape(shape)  # a writable copy in native order, not a view of the payload
     if kind == "mask":
         if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < (1 << m["n"]):
             raise ValueError(f"{f.name}: expected a {m['n']}-bit mask")
-        return np.array([(v >> i) & 1 for i in range(m["n"])], dtype=bool)
+        return _int_to_mask(v, m["n"])
     if kind in ("strings", "ints") and isinstance(v, list):
         return tuple(v)
     return v
+
+
+@lru_cache(maxsize=4096)
+def _key_info(key: str) -> tuple[type[Message] | None, str]:
+    """(the message type a concrete key carries or None, the key's rig); KeyExprError if it is no glh key."""
+    return schema_for_key(key), keys.parse(key).rig
+
+
+@lru_cache(maxsize=None)
+def _names(cls: type[Message]) -> frozenset[str]:
+    return frozenset(f.name for f in message_fields(cls))
 
 
 def decode(payload: bytes | bytearray | memoryview, key: str | None = None, expect: type[M] | None = None) -> M:
@@ -134,8 +172,7 @@ def _decode(payload: bytes, key: str | None, expect: type[Message] | None) -> Me
         raise DecodeError(key, f"expected {expect.SCHEMA}, got {schema}")
     if key is not None:
         try:
-            want = schema_for_key(key)
-            rig = keys.parse(key).rig
+            want, rig = _key_info(key)
         except KeyExprError as e:
             raise DecodeError(key, str(e)) from None
         if want is not None and cls is not want:
@@ -143,7 +180,7 @@ def _decode(payload: bytes, key: str | None, expect: type[Message] | None) -> Me
         if obj.get("rig") != rig:
             raise DecodeError(key, f"message rig {obj.get('rig')!r} differs from the key's rig {rig!r}")
     fields = _fields(cls)
-    names = {f.name for f in fields}
+    names = _names(cls)
     unknown = sorted(str(k) for k in obj if k not in names)
     if unknown:
         raise DecodeError(key, f"{schema}: unknown field(s) {', '.join(unknown)}")

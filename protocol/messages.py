@@ -78,16 +78,43 @@ def labels_field():
     return _f("labels", default_factory=dict)
 
 
+_min_reduce, _max_reduce = np.minimum.reduce, np.maximum.reduce
+
+
 def check_field(msg: Any, f: dataclasses.Field) -> None:
-    """Validate one field value in place (arrays are coerced to float32); raise ValueError."""
+    """Validate one field value in place (arrays are coerced to float32); raise ValueError.
+
+    The common case (a float32 array of the right shape, an int, a float, a str) takes a fast path of
+    a couple of reductions; anything unusual falls through to the full checks and their messages.
+    """
     m, name, v = f.metadata, f.name, getattr(msg, f.name)
     kind = m["kind"]
-    if kind == "int":
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-            raise ValueError(f"{name}: expected an integer, got {type(v).__name__}")
-        if not m["lo"] <= int(v) <= m["hi"]:
+    if kind == "array":
+        a = v if type(v) is np.ndarray and v.dtype == np.float32 else np.asarray(v, dtype=np.float32)
+        shape = m["shape"]
+        if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+            want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+            raise ValueError(f"{name}: shape {a.shape} does not match {want}")
+        if a.size:
+            lo, hi = m["lo"], m["hi"]
+            # float32 scalars, compared in float32 like the full check below; NaN propagates
+            mn, mx = _min_reduce(a, axis=None), _max_reduce(a, axis=None)
+            if not (lo <= mn and mx <= hi and math.isfinite(mn) and math.isfinite(mx)):
+                if not np.isfinite(a).all():
+                    raise ValueError(
+                        f"{name}: contains NaN or inf at index {int(np.flatnonzero(~np.isfinite(a.ravel()))[0])}")
+                bad = int(np.flatnonzero((a.ravel() < lo) | (a.ravel() > hi))[0])
+                raise ValueError(f"{name}: value {a.ravel()[bad]:.6g} at index {bad} outside [{lo}, {hi}]")
+        if a is not v:
+            object.__setattr__(msg, name, a)
+    elif kind == "int":
+        if type(v) is not int:
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+                raise ValueError(f"{name}: expected an integer, got {type(v).__name__}")
+            v = int(v)
+            object.__setattr__(msg, name, v)
+        if not m["lo"] <= v <= m["hi"]:
             raise ValueError(f"{name}: {v} outside [{m['lo']}, {m['hi']}]")
-        object.__setattr__(msg, name, int(v))
     elif kind == "float":
         if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
             raise ValueError(f"{name}: expected a number, got {type(v).__name__}")
@@ -95,11 +122,13 @@ def check_field(msg: Any, f: dataclasses.Field) -> None:
             raise ValueError(f"{name}: not finite ({v})")
         if not m["lo"] <= float(v) <= m["hi"]:
             raise ValueError(f"{name}: {v} outside [{m['lo']}, {m['hi']}]")
-        object.__setattr__(msg, name, float(v))
+        if type(v) is not float:
+            object.__setattr__(msg, name, float(v))
     elif kind == "bool":
-        if not isinstance(v, (bool, np.bool_)):
-            raise ValueError(f"{name}: expected a bool, got {type(v).__name__}")
-        object.__setattr__(msg, name, bool(v))
+        if type(v) is not bool:
+            if not isinstance(v, np.bool_):
+                raise ValueError(f"{name}: expected a bool, got {type(v).__name__}")
+            object.__setattr__(msg, name, bool(v))
     elif kind == "text":
         if not isinstance(v, str):
             raise ValueError(f"{name}: expected text, got {type(v).__name__}")
@@ -107,24 +136,15 @@ def check_field(msg: Any, f: dataclasses.Field) -> None:
             raise ValueError(f"{name}: longer than {m['max_len']} characters")
         if m["choices"] is not None and v not in m["choices"]:
             raise ValueError(f"{name}: {v!r} is not one of {', '.join(m['choices'])}")
-    elif kind == "array":
-        a = np.asarray(v, dtype=np.float32)
-        shape = m["shape"]
-        if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
-            want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
-            raise ValueError(f"{name}: shape {a.shape} does not match {want}")
-        if not np.isfinite(a).all():
-            raise ValueError(f"{name}: contains NaN or inf at index {int(np.flatnonzero(~np.isfinite(a.ravel()))[0])}")
-        if a.size and (a.min() < m["lo"] or a.max() > m["hi"]):
-            bad = int(np.flatnonzero((a.ravel() < m["lo"]) | (a.ravel() > m["hi"]))[0])
-            raise ValueError(f"{name}: value {a.ravel()[bad]:.6g} at index {bad} outside [{m['lo']}, {m['hi']}]")
-        object.__setattr__(msg, name, a)
     elif kind == "mask":
         a = np.asarray(v)
         if a.shape != (m["n"],) or a.dtype.kind not in "bui":
             raise ValueError(f"{name}: expected ({m['n']},) bools, got shape {a.shape} dtype {a.dtype}")
-        object.__setattr__(msg, name, a.astype(bool))
+        if a.dtype != np.bool_ or a is not v:
+            object.__setattr__(msg, name, a.astype(bool))
     elif kind == "strings":
+        if type(v) is tuple and all(type(s) is str and len(s) <= TEXT_MAX for s in v):
+            return
         if not isinstance(v, (tuple, list)) or not all(isinstance(s, str) and len(s) <= TEXT_MAX for s in v):
             raise ValueError(f"{name}: expected a list of short strings")
         object.__setattr__(msg, name, tuple(v))
@@ -133,7 +153,8 @@ def check_field(msg: Any, f: dataclasses.Field) -> None:
             isinstance(i, (int, np.integer)) and not isinstance(i, bool) and m["lo"] <= i <= m["hi"] for i in v
         ):
             raise ValueError(f"{name}: expected a list of integers in [{m['lo']}, {m['hi']}]")
-        object.__setattr__(msg, name, tuple(int(i) for i in v))
+        if type(v) is not tuple or any(type(i) is not int for i in v):
+            object.__setattr__(msg, name, tuple(int(i) for i in v))
     elif kind == "labels":
         if not isinstance(v, dict) or not all(
             isinstance(k, str) and isinstance(x, str) and len(k) <= TEXT_MAX and len(x) <= TEXT_MAX
@@ -143,6 +164,18 @@ def check_field(msg: Any, f: dataclasses.Field) -> None:
         object.__setattr__(msg, name, dict(v))
     else:  # pragma: no cover - a programming error in this module
         raise AssertionError(kind)
+
+
+_FIELDS: dict[type, tuple[dataclasses.Field, ...]] = {}
+
+
+def message_fields(cls: type) -> tuple[dataclasses.Field, ...]:
+    """dataclasses.fields(cls), cached (validation runs on every message built, sent and received)."""
+    try:
+        return _FIELDS[cls]
+    except KeyError:
+        out = _FIELDS[cls] = tuple(dataclasses.fields(cls))
+        return out
 
 
 class Message:
@@ -155,7 +188,7 @@ class Message:
         self.validate()
 
     def validate(self) -> None:
-        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+        for f in message_fields(type(self)):
             check_field(self, f)
         self.check()
 

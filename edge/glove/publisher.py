@@ -74,6 +74,9 @@ def run(cfg: GloveConfig, zargs: argparse.Namespace, stop: threading.Event | Non
             return publishers[key]
 
         log.info("glove %s: source %s at %.1f Hz on %s", cfg.rig, cfg.source, cfg.rate_hz, keys.glove_sample(cfg.rig))
+        prepare = getattr(source, "prepare", None)  # a source whose content does not depend on the wall clock
+        if prepare is not None:
+            prepare()
         t_start = time.monotonic()
         t_next = t_start
         t_status = t_start + status_every_s
@@ -93,6 +96,8 @@ def run(cfg: GloveConfig, zargs: argparse.Namespace, stop: threading.Event | Non
                     stats.messages += 1
                     stats.per_key[key] += 1
                     stats.samples += isinstance(msg, GloveSample)
+                if prepare is not None:  # the next tick's content, in the idle time before its capture instant
+                    prepare()
                 now = time.monotonic()
                 if status_every_s and now >= t_status:
                     t_status = now + status_every_s

@@ -19,7 +19,10 @@ finger tips and thumb) carry force. Episode events: `start` (object,
 grasp_mode, demonstrator, side), `phase`, `stop` (success). Raw tactile (200
 Hz, nominal calibration inverted to counts) and raw mocap (70 Hz) frames are
 emitted too, so recordings of this source look like recordings of a real glove.
-Content depends only on (seed, tick index), never on the wall clock.
+Content depends only on (seed, tick index), never on the wall clock, so
+`prepare()` can compute the next tick's content ahead, in the publisher's idle
+time: `step(t)` then only stamps it with its capture time (the same messages
+as without prepare()).
 """
 
 from __future__ import annotations
@@ -141,6 +144,7 @@ class SyntheticSource(GloveSource):
         self._mocap_acc = 0.0
         self._frame_index = 0
         self._board_seq = 0
+        self._prepared: tuple | None = None  # (tick, state, raw content, sample) from prepare()
 
     # -- the script ------------------------------------------------------------------
     def episode_at(self, t_s: float) -> tuple[int, float]:
@@ -187,10 +191,21 @@ class SyntheticSource(GloveSource):
         return out
 
     # -- raw frames between two ticks ------------------------------------------------
-    def _raw(self, t0_s: float, t1_s: float, t0_ns: int, t1_ns: int) -> list[Message]:
-        out: list[Message] = []
-        rig = self.cfg.rig
+    def _raw(self, t0_s: float, t1_s: float, t0_ns: int, t1_ns: int,
+             content: list[tuple[float, Message]] | None = None) -> list[Message]:
+        """The raw frames of (t0_s, t1_s], their capture times interpolated between t0_ns and t1_ns."""
         span_s = max(t1_s - t0_s, 1e-9)
+        out: list[Message] = []
+        for ts, msg in (self._raw_content(t0_s, t1_s) if content is None else content):
+            msg.t_capture_ns = int(t0_ns + (ts - t0_s) / span_s * (t1_ns - t0_ns))  # type: ignore[attr-defined]
+            out.append(msg)
+        out.sort(key=lambda m: m.t_capture_ns)
+        return out
+
+    def _raw_content(self, t0_s: float, t1_s: float) -> list[tuple[float, Message]]:
+        """(synthetic time, frame with t_capture_ns 0) of every raw frame in (t0_s, t1_s], in generation order."""
+        out: list[tuple[float, Message]] = []
+        rig = self.cfg.rig
         rng = np.random.default_rng([self.cfg.seed, self.tick, 1])  # one generator for this tick's raw frames
         sign = 1.0 if self.side == "right" else -1.0
         thumb1 = HAND_JOINTS.index("HandThumb1")
@@ -198,15 +213,14 @@ class SyntheticSource(GloveSource):
             k = math.floor(t0_s * rate) + 1
             while k / rate <= t1_s:
                 ts = k / rate
-                t_ns = int(t0_ns + (ts - t0_s) / span_s * (t1_ns - t0_ns))
                 index, tau = self.episode_at(ts)
                 ep = self._episode if self._episode and self._episode.index == index else self._make_episode(index)
                 if kind == "tactile":
                     h = ep.force(tau)
                     h = np.where(h > 0, h + rng.normal(0.0, 0.03, NUM_NODES) * np.sqrt(h), 0.0).clip(0.0, 25.0)
                     counts = np.round(h / NOMINAL_FULL_SCALE_N * 65535.0).clip(0, 65535).astype(np.float32)
-                    out.append(RawTactileFrame(rig, 0, t_ns, 0x0001, self._board_seq, counts,
-                                               np.minimum(counts / 65535.0 * NOMINAL_FULL_SCALE_N, 30.0)))
+                    out.append((ts, RawTactileFrame(rig, 0, 0, 0x0001, self._board_seq, counts,
+                                                    np.minimum(counts / 65535.0 * NOMINAL_FULL_SCALE_N, 30.0))))
                     self._board_seq = (self._board_seq + 1) & 0xFFFF
                 else:
                     theta = ep.angle(tau) + rng.normal(0.0, 0.004, NUM_NODES).astype(np.float32)
@@ -215,22 +229,41 @@ class SyntheticSource(GloveSource):
                     rot = np.zeros((len(HAND_JOINTS), 3), np.float32)  # (20, 3) Y X Z degrees
                     rot[:, 2] = sign * np.degrees(joint_theta)  # flexion about Z (edge/glove/bvh.py convention)
                     rot[thumb1] = (sign * np.degrees(joint_theta[thumb1]), 0.0, 0.0)  # abduction about Y
-                    out.append(RawMocapFrame(rig, 0, t_ns, self.side, self._frame_index, "synthetic", rot,
-                                             np.clip(joint_theta, -math.pi, math.pi)))
+                    out.append((ts, RawMocapFrame(rig, 0, 0, self.side, self._frame_index, "synthetic", rot,
+                                                  np.clip(joint_theta, -math.pi, math.pi))))
                     self._frame_index += 1
                 k += 1
-        out.sort(key=lambda m: m.t_capture_ns)
         return out
+
+    def _wants_raw(self) -> bool:
+        return self.cfg.raw and self.tick > 0 and self._t_prev_ns is not None
+
+    def prepare(self) -> None:
+        """Compute the next tick's sample and raw frames now (they do not depend on the wall clock)."""
+        if self._prepared is not None and self._prepared[0] == self.tick:
+            return
+        t_s = self.tick / self.cfg.rate_hz
+        state = self.state(t_s)
+        raw = self._raw_content((self.tick - 1) / self.cfg.rate_hz, t_s) if self._wants_raw() else None
+        self._prepared = (self.tick, state, raw, self._sample(0, *state[2:]))
+
+    def _sample(self, t_capture_ns: int, theta: np.ndarray, theta_dot: np.ndarray, h: np.ndarray) -> GloveSample:
+        return GloveSample(self.cfg.rig, 0, t_capture_ns, self.side, self.skeleton.id, self.skeleton.bone_length_m,
+                           theta, np.clip(theta_dot, -100.0, 100.0), h, np.ones(NUM_NODES, bool))
 
     def step(self, t_capture_ns: int) -> list[Message]:
         t_s = self.tick / self.cfg.rate_hz
-        ep, tau, theta, theta_dot, h = self.state(t_s)
+        prepared, self._prepared = self._prepared, None
+        if prepared is not None and prepared[0] == self.tick:
+            _, (ep, tau, *_), raw, sample = prepared
+            sample.t_capture_ns = t_capture_ns
+        else:
+            (ep, tau, theta, theta_dot, h), raw = self.state(t_s), None
+            sample = self._sample(t_capture_ns, theta, theta_dot, h)
         out = self._events(ep, tau, t_capture_ns)
-        if self.cfg.raw and self.tick > 0 and self._t_prev_ns is not None:
-            out = self._raw((self.tick - 1) / self.cfg.rate_hz, t_s, self._t_prev_ns, t_capture_ns) + out
-        out.append(GloveSample(
-            self.cfg.rig, 0, t_capture_ns, self.side, self.skeleton.id, self.skeleton.bone_length_m,
-            theta, np.clip(theta_dot, -100.0, 100.0), h, np.ones(NUM_NODES, bool)))
+        if self._wants_raw():
+            out = self._raw((self.tick - 1) / self.cfg.rate_hz, t_s, self._t_prev_ns, t_capture_ns, raw) + out
+        out.append(sample)
         self._t_prev_ns = t_capture_ns
         self.tick += 1
         return out
