@@ -9,8 +9,9 @@ the eager model). Backends:
 
     torch  eager PyTorch under inference_mode, on cpu or cuda
     onnx   ONNX Runtime, CPUExecutionProvider (CUDAExecutionProvider when the device is cuda and present)
-    auto   on CPU with `onnx` + `onnxruntime` installed: ONNX Runtime below --hybrid-batch (32) windows,
-           eager torch above (its batched kernels win there); else torch
+    auto   on CPU with `onnx` + `onnxruntime` installed: ONNX Runtime below 128 windows per call, eager
+           torch from 128 on (one thread, 2-core machine, tk-stgn, windows/s ONNX : torch = 2.9x at batch 1,
+           2.6x at 8, 1.6x at 32, 1.5x at 64, 1.0x at 128 and 256); else torch
 
 Both take and give numpy: x (B, M, 25, 4) float32 -> θ̂ (B, P, 25), ĥ (B, P, 25), b̂ logits (B, 25).
 """
@@ -112,7 +113,7 @@ class HybridPredictor(Predictor):
 
     backend = "hybrid"
 
-    def __init__(self, model: GraspModel, threads: int | None = None, switch_batch: int = 32):
+    def __init__(self, model: GraspModel, threads: int | None = None, switch_batch: int = 128):
         self.small = OnnxPredictor(model, torch.device("cpu"), threads)
         self.large = TorchPredictor(model, torch.device("cpu"))
         self.switch_batch = switch_batch

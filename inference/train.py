@@ -7,7 +7,8 @@
 Episodes are split by episode (--val-fraction held out, seeded), windows of
 M past samples and P future targets are cut inside each episode, the
 normalisation statistics come from the training split only. The loss is
-Σ_p ω_p · mean_i[(θ̂−θ*)² + w_h·(ĥ−h*)²] (w_h = --force-weight, default 1), ω_p = e^-p / Σ e^-p, with errors in units
+Σ_p ω_p · mean_i[(θ̂−θ*)² + w_h·(ĥ−h*)²] (w_h = --force-weight, default 1; --force-loss l1
+takes |ĥ−h*| instead), ω_p = e^-p / Σ e^-p, with errors in units
 of each node's residual std (so radians and newtons weigh alike; invalid pads
 masked), plus --steady-weight × the binary cross-entropy of the steady flag.
 Adam, lr 1e-4, batch 32 (paper Table 2). Validation every epoch; early stopping
@@ -60,6 +61,7 @@ class TrainConfig:
     force_weight: float = 1.0  # weight of the force term (ĥ−h*)² against the angle term
     from_phase: str = ""  # train on each demonstration from this phase on ("" = whole episodes)
     augment: float = 0.0  # closed-loop state perturbation strength (see perturb_inputs); 0 = off
+    force_loss: str = "mse"  # mse (the paper's) | l1 (absolute error: predicts the median, for force MAE)
     seed: int = 0
     device: str = "auto"
     threads: int | None = None  # torch CPU threads; None: leave torch's default
@@ -77,6 +79,8 @@ class TrainConfig:
             raise ConfigError(f"steady_weight {self.steady_weight}: must be >= 0")
         if self.force_weight < 0:
             raise ConfigError(f"force_weight {self.force_weight}: must be >= 0")
+        if self.force_loss not in ("mse", "l1"):
+            raise ConfigError(f"force_loss {self.force_loss!r}: use mse or l1")
         if not 0.0 <= self.augment <= 3.0:
             raise ConfigError(f"augment {self.augment}: use 0 (off) to 3")
 
@@ -90,12 +94,14 @@ class TrainResult:
 
 
 def loss_fn(model: GraspModel, out: tuple[torch.Tensor, ...], batch: dict[str, torch.Tensor],
-            weights: torch.Tensor, steady_weight: float, force_weight: float = 1.0) -> torch.Tensor:
+            weights: torch.Tensor, steady_weight: float, force_weight: float = 1.0,
+            force_loss: str = "mse") -> torch.Tensor:
     theta, force, steady = out  # (B, P, N), (B, P, N), (B, N)
     base = model.module if hasattr(model, "module") else model
     et = (theta - batch["theta"]) / base.dtheta_std  # (B, P, N) in residual-std units
     ef = (force - batch["force"]) / base.dforce_std * batch["force_valid"]  # (B, P, N), invalid pads 0
-    per_step = (et ** 2).mean(dim=-1) + force_weight * (ef ** 2).mean(dim=-1)  # (B, P) mean over nodes
+    fterm = ef.abs() if force_loss == "l1" else ef ** 2  # (B, P, N): l1 -> the median force, exact 0 off contact
+    per_step = (et ** 2).mean(dim=-1) + force_weight * fterm.mean(dim=-1)  # (B, P) mean over nodes
     pred = (per_step * weights).sum(dim=-1).mean()  # Σ_p ω_p ·, mean over the batch
     return pred + steady_weight * F.binary_cross_entropy_with_logits(steady, batch["steady"])
 
@@ -209,7 +215,7 @@ def train(episodes: Sequence[Episode], model_cfg: TKSTGNConfig, cfg: TrainConfig
             if cfg.augment > 0:
                 batch["x"] = perturb_inputs(batch["x"].cpu(), cfg.augment, aug_gen).to(device)
             loss = loss_fn(net, net(batch["x"]), batch, weights, cfg.steady_weight,  # type: ignore[arg-type]
-                           cfg.force_weight)
+                           cfg.force_weight, cfg.force_loss)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -217,7 +223,8 @@ def train(episodes: Sequence[Episode], model_cfg: TKSTGNConfig, cfg: TrainConfig
             bar.set_postfix(loss=f"{running / (s + 1):.4f}")
         net.eval()
         with torch.no_grad():
-            val_loss = float(loss_fn(model, model(val_t["x"]), val_t, weights, cfg.steady_weight, cfg.force_weight))
+            val_loss = float(loss_fn(model, model(val_t["x"]), val_t, weights, cfg.steady_weight, cfg.force_weight,
+                                     cfg.force_loss))
         m = metrics(*predict_windows(predict, w_val), w_val)
         row = {"epoch": epoch + 1, "train_loss": running / steps, "val_loss": val_loss,
                **{k: v for k, v in m.items() if not isinstance(v, list)}}
@@ -280,6 +287,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--from-phase", default="", metavar="PHASE",
                    help="train on each recorded demonstration from its first `phase` event PHASE on, e.g. "
                         "closing: episodes start at the still, open pre-grasp posture (default: whole episodes)")
+    p.add_argument("--force-loss", choices=("mse", "l1"), default=t.force_loss,
+                   help="force error term: mse (paper) or l1, whose minimiser is the median: exact zero change "
+                        "on untouched pads, lower force MAE (default: %(default)s)")
     p.add_argument("--augment", type=float, default=t.augment, metavar="STRENGTH",
                    help="perturb half the training windows as a closed loop does (angle offsets, a slowed "
                         "history, force scale; targets as demonstrated), e.g. 1 (default: 0, off)")
@@ -308,7 +318,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg = TrainConfig(out=args.out, data=list(args.data), epochs=args.epochs, batch_size=args.batch_size,
                           lr=args.lr, patience=args.patience, val_fraction=args.val_fraction,
                           steady_weight=args.steady_weight, force_weight=args.force_weight,
-                          from_phase=args.from_phase, augment=args.augment, seed=args.seed, device=args.device,
+                          from_phase=args.from_phase, augment=args.augment, force_loss=args.force_loss,
+                          seed=args.seed, device=args.device,
                           threads=args.threads, progress=not args.no_progress)
         episodes = load_episodes(args.data, min_len=model_cfg.history + model_cfg.horizon,
                                  from_phase=args.from_phase or None)

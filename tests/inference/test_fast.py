@@ -18,7 +18,7 @@ def test_onnx_matches_torch(name):
     fast = make_predictor(model, "onnx", "cpu", threads=1)
     hybrid = make_predictor(model, "auto", "cpu", threads=1)
     assert hybrid.backend == "hybrid"
-    for b in (1, 7, 40):  # batch axis is dynamic; 40 takes the hybrid's torch branch
+    for b in (1, 7, 130):  # batch axis is dynamic; 130 takes the hybrid's torch branch
         x = np.random.default_rng(b).random((b, 4, 25, 4), dtype=np.float32) * 2
         for got in (fast(x), hybrid(x)):
             for r, g in zip(ref(x), got):

@@ -109,6 +109,13 @@ def test_force_weight_scales_only_the_force_term():
     l1, l3 = (float(loss_fn(m, out, batch, w, 0.0, fw)) for fw in (1.0, 3.0))
     assert l1 > 0 and abs(l3 - 3 * l1) < 1e-5 * l3
     assert float(loss_fn(m, out, batch, w, 0.0)) == l1
+    # l1: |error| in residual-std units instead of its square (error 2 std -> 2, not 4)
+    std = m.dforce_std  # (P, N)
+    batch["force"] = 2 * std.expand(b, p, n).clone()
+    sq, ab = (float(loss_fn(m, out, batch, w, 0.0, 1.0, kind)) for kind in ("mse", "l1"))
+    assert abs(sq - 4.0) < 1e-4 and abs(ab - 2.0) < 1e-4
+    with pytest.raises(Exception, match="force_loss"):
+        TrainConfig(force_loss="huber")
 
 
 def test_perturb_inputs_keeps_clean_windows_and_perturbs_the_rest():
