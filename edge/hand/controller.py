@@ -26,7 +26,8 @@ baseline) and the safety rules, which hold whatever the policy says:
 `control_loop()` runs the watchdog: when the newest target or glove sample is
 older than `watchdog_periods` control periods (≤ 2) the driver gets the safe
 state at once and a `watchdog` Event is emitted; it resumes only on data that
-arrived after that. An estop applies the safe state and latches.
+arrived after that. An estop applies the safe state and latches. A target that reached the inbox before
+the glove sample it was computed from (Inbox.sample_behind) waits for that sample, a quarter period at most.
 """
 
 from __future__ import annotations
@@ -187,6 +188,15 @@ class Inbox:
                 log.warning("%s: inference source %s silent, following %s", self.cfg.rig, self.followed, source)
                 self.followed = source
                 self.put(msg)
+
+    def sample_behind(self) -> bool:
+        """The newest target is for the glove sample due next, which has not reached this inbox yet (the
+        target's route, via an inference host, beat the sample's own): pairing the target with the older sample
+        would add that sample's motion to the increment once more, a jump in the command."""
+        t, s = self.target, self.sample
+        if t is None or s is None:
+            return False
+        return 0 < t.t_capture_ns - s.t_capture_ns <= 2 * self.cfg.period_s * 1e9  # further ahead: a lost sample
 
     def put(self, msg: Target | GloveSample) -> None:
         with self.cond:
@@ -377,6 +387,15 @@ def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Ca
                     inbox.cond.wait(max(0.0, min(deadlines) - now))
                 now = time.monotonic()
                 inbox.poll(now, force=needs_target and now - inbox.t_target > stale_s)
+                if needs_target and inbox.new_target and inbox.sample_behind():
+                    # the target's own glove sample is on its way: step with it, not with the one before it
+                    t_hold = min(inbox.t_target + 0.25 * period, t_end)
+                    while inbox.sample_behind() and inbox.estop is None and not stop.is_set():
+                        left = t_hold - time.monotonic()
+                        if left <= 0:
+                            break
+                        inbox.cond.wait(left)
+                    now = time.monotonic()
                 target, sample = inbox.target, inbox.sample
                 t_in = min(inbox.t_sample, inbox.t_target if needs_target else math.inf)
                 fresh = inbox.new_target if needs_target else inbox.new_sample

@@ -164,8 +164,6 @@ def test_hosts_tls_acl_failover_watchdog_recorder(tmp_path, checkpoint):
         obs_file = L / "obs.jsonl"
         obs = net.run("hand", ["tests/deploy/netns_observer.py", "observe", cfg("operator", "hand"), rig,
                                str(obs_file)], L / "obs.log")
-        _diag = f"/tmp/fodiag/run_{net.tag}"  # DIAG-TEMP
-        net.run("hand", ["/tmp/fodiag/obsfull.py", cfg("operator", "hand"), rig, _diag + ".jsonl"], L / "obsfull.log")  # DIAG-TEMP
         hand = net.glh("hand", ["hand", "--rig", rig, "--profile", "sim", "--driver", "ideal", "--require-source",
                                 "--zenoh-config", cfg("hand", "hand")], L / "hand.log")
         rec_args = ["record", "--out", str(L / "rec"), "--rig", rig, "--no-rrd", "--flush", "0.2",
@@ -234,8 +232,6 @@ def test_hosts_tls_acl_failover_watchdog_recorder(tmp_path, checkpoint):
             print(f"\nfailover: command gap at kill {gap_at_kill * 1e3:.0f} ms (switch {switch_s * 1e3:.0f} ms "
                   f"over one period), max step at switch {jump:.3g} vs before {normal:.3g}, gaps max "
                   f"{max(gaps) * 1e3:.0f} ms")
-            open(_diag + ".json", "w").write(json.dumps({"t_kill": t_kill, "jump": jump, "normal": normal, "i_kill": i_kill, "steps": steps, "ts": ts}))  # DIAG-TEMP
-            shutil.copy(L / "hand.log", _diag + ".hand.log")  # DIAG-TEMP
             assert switch_s < 0.2, f"failover took {switch_s * 1e3:.0f} ms"
             # a jump is a step well beyond the ordinary ones (a switch to a stale or foreign window moves the
             # set-point by many steps at once); step sizes themselves jitter by a few % with the glove's motion

@@ -218,3 +218,26 @@ def test_targets_from_a_served_checkpoint_are_accepted_by_model_family():
     assert model_family("act-ffffffffffff") == "act"
     assert model_family("tk-stgn") == "tk-stgn"
     assert model_family("evil-0123") == "evil-0123"  # not a weights hash: no family to strip
+
+
+def test_a_target_that_beats_its_own_glove_sample_is_stepped_with_that_sample():
+    """The target of glove sample k can reach the controller before sample k itself (it went through an
+    inference host, the sample straight): stepping it with sample k-1 would add k-1 -> k's motion once more."""
+    with Loop(rate_hz=10.0) as loop:
+        period_ns = int(loop.cfg.period_s * 1e9)
+        s0, s1 = sample("r", angle=np.zeros(25)), sample("r", angle=np.full(25, 0.1))
+        s0.t_capture_ns, s1.t_capture_ns = 10 * period_ns, 11 * period_ns
+        t1 = target(angle=np.full(25, 0.12))
+        t1.t_capture_ns = s1.t_capture_ns
+        loop.inbox.put(s0)
+        loop.inbox.put(t1)  # ahead of its sample
+        time.sleep(0.003)
+        loop.inbox.put(s1)
+        assert loop.got_command.wait(2.0)
+    want = {}
+    for name, s in (("own sample", s1), ("sample before", s0)):
+        ref = HandController(loop.p, loop.cfg, driver_measures_force=False)
+        ref.reset_to(loop.p.open_position)
+        want[name] = ref.step(t1, s, None)[0]
+    assert not np.allclose(want["own sample"], want["sample before"])
+    np.testing.assert_allclose(loop.commands[0].setpoint, want["own sample"])
