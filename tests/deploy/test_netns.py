@@ -126,6 +126,20 @@ def wait_for(pred, timeout: float, what: str, procs=()):
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
+def stop_and_show(live: list[subprocess.Popen], logs: Path, tail: int) -> None:
+    """SIGINT every live process (kill what has not exited after 10 s), then print each log's last lines."""
+    for p in list(live):
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    for p in list(live):
+        try:
+            p.wait(10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+    for f in sorted(logs.glob("*.log")):
+        print(f"--- {f.name}\n" + "\n".join(f.read_text().splitlines()[-tail:]))
+
+
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     import torch
@@ -268,16 +282,7 @@ def test_hosts_tls_acl_failover_watchdog_recorder(tmp_path, checkpoint):
             print(f"inference death: safe {infer_safe_s * 1e3:.0f} ms after the last target")
             assert infer_safe_s <= 2 * PERIOD + 0.03
         finally:
-            for p in list(live):
-                if p.poll() is None:
-                    p.send_signal(signal.SIGINT)
-            for p in list(live):
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-            for f in sorted(L.glob("*.log")):
-                print(f"--- {f.name}\n" + "\n".join(f.read_text().splitlines()[-6:]))
+            stop_and_show(live, L, tail=6)
         # --- recorder: the file of the killed recorder is still readable (recoverable); the new one continues
         parts = sorted((L / "rec").glob("*.mcap"))
         print("recordings:", [p.name for p in parts])
@@ -418,16 +423,7 @@ def test_lossy_udp_wearable_tcp_cuts_usrpwd_two_publishers(tmp_path, checkpoint)
             t_end = time.monotonic()
             wait_for(lambda: commands(t_end, safe=False), 10, "commands at the end", live)
         finally:
-            for p in list(live):
-                if p.poll() is None:
-                    p.send_signal(signal.SIGINT)
-            for p in list(live):
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-            for f in sorted(L.glob("*.log")):
-                print(f"--- {f.name}\n" + "\n".join(f.read_text().splitlines()[-4:]))
+            stop_and_show(live, L, tail=4)
         rcs = {Path(p.args[-1]).name: p.returncode for p in live if "observe" not in p.args}
         assert all(rc == 0 for rc in rcs.values()), rcs
         # --- the recorder: gaps per publisher, recorded as events naming key and source
@@ -495,13 +491,4 @@ def test_two_sites_routers_linked(tmp_path, checkpoint):
             wait_for(lambda: len(read(obs_file)) >= n + 30, 10, "traffic after the intrusion", live)
             assert not [r for r in read(obs_file) if r.get("intruder")], "an intruder's put crossed the sites"
         finally:
-            for p in list(live):
-                if p.poll() is None:
-                    p.send_signal(signal.SIGINT)
-            for p in list(live):
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-            for f in sorted(L.glob("*.log")):
-                print(f"--- {f.name}\n" + "\n".join(f.read_text().splitlines()[-3:]))
+            stop_and_show(live, L, tail=3)
