@@ -49,7 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, metavar="DIR", help="report directory (default: grasp-report/<preset>)")
     p.add_argument("--cache-dir", default=None, metavar="DIR",
                    help="demonstrations and trained checkpoints (default: grasp-report/cache)")
-    p.add_argument("--train-grasps", type=int, default=None, help="demonstrations per demonstrator and object (10)")
+    p.add_argument("--train-grasps", type=int, default=None, help="demonstrations per demonstrator and object (30)")
     p.add_argument("--train-epochs", type=int, default=None, help="training epochs (10)")
     p.add_argument("--select", type=int, default=5, help="successful attempts per object for the FEMs (S=5)")
     p.add_argument("--backend", choices=("torch", "onnx", "auto"), default="torch", help="model predictor backend")

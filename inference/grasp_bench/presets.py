@@ -110,13 +110,13 @@ def preset(name: str, attempts: int = 15, quick: bool = False) -> Plan:
 class TrainSpec:
     """How every learned approach of a preset is trained: the same demonstrations and the same recipe.
 
-    The recipe is the shipped checkpoint's (README "Train the default model"): each demonstration from its
-    `closing` phase on (the robot starts in the pre-grasp posture, so the still approach is left out), the
-    force term weighted 3x, Adam at 3e-4, and half the windows perturbed as a closed loop perturbs them
-    (inference.train.perturb_inputs). Every learned model gets the same recipe, so the tables compare
+    The recipe is the shipped checkpoint's (inference/README.md): 30 demonstrations per demonstrator and
+    object, each from its `closing` phase on (the robot starts in the pre-grasp posture, so the still
+    approach is left out), the force term weighted 3x as an absolute error (l1), Adam at 3e-4, and half
+    the windows perturbed as a closed loop perturbs them (inference.train.perturb_inputs). Every learned model gets the same recipe, so the tables compare
     architectures."""
 
-    grasps: int = 10  # demonstrations per (demonstrator, object)
+    grasps: int = 30  # demonstrations per (demonstrator, object): 300 for the 5 seen objects, as shipped
     epochs: int = 10
     seed: int = 0
     demonstrators: tuple[str, ...] = DEMONSTRATORS
@@ -124,6 +124,7 @@ class TrainSpec:
     force_weight: float = 3.0
     lr: float = 3e-4
     augment: float = 1.0
+    force_loss: str = "l1"
 
     @classmethod
     def quick(cls) -> TrainSpec:
@@ -131,7 +132,8 @@ class TrainSpec:
 
     @property
     def recipe_tag(self) -> str:
-        return f"{self.from_phase or 'all'}-fw{self.force_weight:g}-lr{self.lr:g}-aug{self.augment:g}"
+        return (f"{self.from_phase or 'all'}-fw{self.force_weight:g}-{self.force_loss}-lr{self.lr:g}"
+                f"-aug{self.augment:g}")
 
 
 def demos_dir(cache: Path, objects: tuple[str, ...], ts: TrainSpec) -> Path:
@@ -169,7 +171,8 @@ def ensure_checkpoint(model: str, cache: Path, objects: tuple[str, ...], ts: Tra
     held = [e for e in eps if str(e.labels.get("success", "true")).lower() == "true"]
     eps = held if len(held) >= 2 else eps  # learn from the held demonstrations (all, if too few held)
     cfg = TrainConfig(out=str(path), epochs=ts.epochs, patience=max(3, ts.epochs // 3), seed=ts.seed, lr=ts.lr,
-                      force_weight=ts.force_weight, from_phase=ts.from_phase, augment=ts.augment,
+                      force_weight=ts.force_weight, force_loss=ts.force_loss, from_phase=ts.from_phase,
+                      augment=ts.augment,
                       device="cpu", progress=False)
     print(f"glh bench grasp: training {model} on {len(eps)} demonstrations of {', '.join(objects)} "
           f"({ts.epochs} epochs)", file=sys.stderr)

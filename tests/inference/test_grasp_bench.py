@@ -86,7 +86,7 @@ def test_preset_quick_trains_what_it_needs_then_reuses_it(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "training tk-stgn" in err and "training act" in err
     cks = sorted(p.name for p in cache.glob("*.pt"))
-    assert len(cks) == 2 and all("closing-fw3-lr0.0003-aug1" in n for n in cks), cks
+    assert len(cks) == 2 and all("closing-fw3-l1-lr0.0003-aug1" in n for n in cks), cks
     from inference.checkpoint import load_checkpoint
 
     info = load_checkpoint(cache / cks[0])["train"]
