@@ -3,6 +3,8 @@
 import threading
 import time
 from collections import defaultdict
+from contextlib import contextmanager
+from types import SimpleNamespace
 
 import numpy as np
 import zenoh
@@ -72,37 +74,49 @@ def checkpoint(tmp_path_factory, episodes):
     return out
 
 
-def test_two_rigs_over_zenoh(checkpoint):
-    model, ck = load_model(checkpoint)
-    ref = TorchPredictor(model, torch.device("cpu"))
+@contextmanager
+def serving(checkpoint):
+    """`serve.run` on a thread, peered with a listening session that collects every target by rig."""
     ep = f"tcp/127.0.0.1:{free_port()}"
-    ra, rb = unique_rig("ia"), unique_rig("ib")
-    sa, sb = _samples(ra, 40, 11), _samples(rb, 30, 12)
-    got: dict[str, list[Target]] = defaultdict(list)
-    cond = threading.Condition()
+    sv = SimpleNamespace(got=defaultdict(list), cond=threading.Condition(), stop=threading.Event(), result=[])
 
     def on_target(sample):
         t = codec.decode(sample.payload.to_bytes(), str(sample.key_expr), expect=Target)
-        with cond:
-            got[t.rig].append(t)
-            cond.notify_all()
+        with sv.cond:
+            sv.got[t.rig].append(t)
+            sv.cond.notify_all()
 
-    def wait_for(pred, timeout=10.0):
-        deadline = time.monotonic() + timeout
-        with cond:
-            while not pred():
-                left = deadline - time.monotonic()
-                assert left > 0, f"timed out; targets so far: { {r: len(v) for r, v in got.items()} }"
-                cond.wait(left)
-
-    stop = threading.Event()
-    result = []
     cfg = InferConfig(checkpoint=str(checkpoint), device="cpu", backend="torch", threads=1, status_every_s=0)
     with open_session(zenoh_args("peer", listen=[ep], no_multicast=True)) as s:
+        sv.session = s
         sub = s.declare_subscriber(keys.target("*"), on_target)
-        svc = threading.Thread(target=lambda: result.append(
-            serve.run(cfg, zenoh_args("peer", connect=[ep], no_multicast=True), stop)), daemon=True)
+        svc = threading.Thread(target=lambda: sv.result.append(
+            serve.run(cfg, zenoh_args("peer", connect=[ep], no_multicast=True), sv.stop)), daemon=True)
         svc.start()
+        try:
+            yield sv
+        finally:
+            sv.stop.set()
+            svc.join(10)
+            sub.undeclare()
+
+
+def test_two_rigs_over_zenoh(checkpoint):
+    model, ck = load_model(checkpoint)
+    ref = TorchPredictor(model, torch.device("cpu"))
+    ra, rb = unique_rig("ia"), unique_rig("ib")
+    sa, sb = _samples(ra, 40, 11), _samples(rb, 30, 12)
+    with serving(checkpoint) as sv:
+        s, got, cond, stop = sv.session, sv.got, sv.cond, sv.stop
+
+        def wait_for(pred, timeout=10.0):
+            deadline = time.monotonic() + timeout
+            with cond:
+                while not pred():
+                    left = deadline - time.monotonic()
+                    assert left > 0, f"timed out; targets so far: { {r: len(v) for r, v in got.items()} }"
+                    cond.wait(left)
+
         # reliable like the glove's own sample publisher: a loaded machine must not drop the samples we check
         block = zenoh.CongestionControl.BLOCK
         pa = s.declare_publisher(keys.glove_sample(ra), congestion_control=block)
@@ -135,11 +149,8 @@ def test_two_rigs_over_zenoh(checkpoint):
         wait_for(lambda: any(t.t_capture_ns == sa[39].t_capture_ns for t in got[ra])
                  and any(t.t_capture_ns == sb[29].t_capture_ns for t in got[rb]))
         alive = {str(r.ok.key_expr) for r in s.liveliness().get(keys.alive("*", "infer"), timeout=5) if r.ok}
-        stop.set()
-        svc.join(10)
-        sub.undeclare()
     assert {keys.alive(ra, "infer"), keys.alive(rb, "infer")} <= alive
-    st = result[0]
+    st = sv.result[0]
     assert st.bank.gaps == 1 and st.bank.rejected == 1
     for rig, samples in ((ra, sa), (rb, sb)):
         by_t = {s.t_capture_ns: i for i, s in enumerate(samples)}
@@ -159,6 +170,39 @@ def test_two_rigs_over_zenoh(checkpoint):
     assert not ta & set(range(gap_at, gap_at + M)) and gap_at + M in ta
     tb = {i for i, s in enumerate(sb) if any(t.t_capture_ns == s.t_capture_ns for t in got[rb])}
     assert not tb & set(range(20, 20 + M)) and 20 + M in tb
+
+
+def test_a_burst_gets_one_target_per_full_window(tmp_path):
+    """Samples that arrive while a forward runs are batched into the next one, never coalesced away."""
+    from deploy.bench_pipeline import _checkpoint
+
+    ck = _checkpoint(tmp_path / "tk-stgn.pt")  # the default-sized TK-STGN: one eager forward outlasts the burst
+    warm, rig = unique_rig("iw"), unique_rig("ib")
+    burst = _samples(rig, 60, 5)
+    with serving(ck) as sv:
+        got, cond = sv.got, sv.cond
+        block = zenoh.CongestionControl.BLOCK
+        pw = sv.session.declare_publisher(keys.glove_sample(warm), congestion_control=block)
+        pb = sv.session.declare_publisher(keys.glove_sample(rig), congestion_control=block)
+        deadline = time.monotonic() + 60
+        for w in _samples(warm, 200, 4):  # until the service answers: model loaded, routes up
+            pw.put(codec.encode(w))
+            with cond:
+                if cond.wait_for(lambda: got[warm], timeout=0.1):
+                    break
+            assert time.monotonic() < deadline, "the service never answered"
+        assert got[warm], "no target for 200 warm-up samples"
+        for b in burst:  # back to back: far faster than one eager forward each
+            pb.put(codec.encode(b))
+        last = burst[-1].t_capture_ns
+        with cond:
+            assert cond.wait_for(lambda: any(t.t_capture_ns == last for t in got[rig]), timeout=30), \
+                f"no target for the last sample; {len(got[rig])} targets"
+    targets = got[rig]
+    assert [t.t_capture_ns for t in targets] == [b.t_capture_ns for b in burst[M - 1:]]  # each window, in order
+    assert [t.seq for t in targets] == list(range(len(burst) - M + 1))
+    st = sv.result[0]
+    assert st.bank.gaps == 0 and st.bank.rejected == 0
 
 
 def test_help_has_examples(capsys):
