@@ -78,8 +78,21 @@ def parse_checkpoints(items: list[str]) -> dict[str, str]:
     return out
 
 
+def _interrupt_on_sigterm() -> None:
+    """SIGTERM ends the run like Ctrl-C: workers stopped, the recordings so far finalised."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        def handler(signum: int, frame: object) -> None:
+            raise KeyboardInterrupt
+
+        signal.signal(signal.SIGTERM, handler)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    _interrupt_on_sigterm()
     argv_s = sys.argv[1:] if argv is None else argv
     command = "glh bench grasp " + " ".join(shlex.quote(a) for a in argv_s)
     t_start = time.perf_counter()
@@ -128,6 +141,10 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as e:
         print(f"glh bench grasp: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("glh bench grasp: interrupted while preparing (demonstrations and checkpoints already in the "
+              "cache are kept)", file=sys.stderr)
+        return 130
     from protocol.errors import GlhError  # noqa: F401 - CheckpointError / DatasetError are GlhErrors
 
     from protocol import codec
@@ -158,6 +175,9 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             for key, payload, log_ns in r.encoded:
                 w.write(key, payload, log_ns)
+    except KeyboardInterrupt:
+        print(f"glh bench grasp: interrupted; the attempts so far are recorded in {rec_dir}", file=sys.stderr)
+        return 130
     finally:
         for w in writers.values():
             w.__exit__(None, None, None)

@@ -294,10 +294,20 @@ def run_all(todo: Sequence[AttemptSpec], jobs: int, progress: bool = True, desc:
         else:
             import multiprocessing as mp
 
-            with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"), initializer=_init_worker) as pool:
+            pool = ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"), initializer=_init_worker)
+            try:
                 for r in pool.map(run_attempt, todo, chunksize=1):
                     bar.update()
                     yield r
+            except BaseException:  # Ctrl-C, SIGTERM, a consumer that stops early: no orphaned workers
+                workers = list(getattr(pool, "_processes", {}).values())
+                pool.shutdown(wait=False, cancel_futures=True)
+                for w in workers:
+                    w.terminate()
+                for w in workers:
+                    w.join(5)
+                raise
+            pool.shutdown()
     finally:
         bar.close()
 

@@ -95,3 +95,40 @@ def test_preset_quick_trains_what_it_needs_then_reuses_it(tmp_path, capsys):
     assert {f"grasp.table3.{a}.attempts" for a in ("human", "tk-stgn", "act", "admittance")} <= set(fig)
     assert main(argv) == 0
     assert "training" not in capsys.readouterr().err
+
+
+def test_sigterm_stops_the_workers_and_finalises_the_recordings(tmp_path, checkpoint):
+    """A run stopped with SIGTERM exits 130, leaves no worker process behind, and its MCAP files are readable."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from recorder.read import Recording
+
+    out = tmp_path / "rep"
+    p = subprocess.Popen([sys.executable, "-m", "deploy.cli", "bench", "grasp", "--approach", "admittance",
+                          "--objects", "all", "--attempts", "15", "--jobs", "2", "--out", str(out), "--no-progress"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    rec = out / "recordings" / "admittance.mcap"
+    deadline = time.monotonic() + 120
+    while not (rec.exists() and rec.stat().st_size > 100_000):  # bounded wait until some attempts are written
+        assert p.poll() is None, p.stderr.read()[-2000:]
+        assert time.monotonic() < deadline, "no attempt recorded within 120 s"
+        time.sleep(0.2)
+
+    def workers(pids=None) -> list[str]:  # the pool's processes (spawn_main), not the resource tracker
+        ps = subprocess.run(["ps", "-ww", "-eo", "pid=,ppid=,args="], capture_output=True, text=True).stdout.splitlines()
+        rows = [ln.split(None, 2) for ln in ps]
+        return [r[0] for r in rows if len(r) == 3 and "spawn_main" in r[2]
+                and (r[1] == str(p.pid) if pids is None else r[0] in pids)]
+
+    before = workers()
+    try:
+        assert len(before) == 2, before
+    finally:
+        p.send_signal(signal.SIGTERM)
+    _out, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and "interrupted" in err, err[-2000:]
+    assert not workers(before), "workers left running"
+    assert Recording(rec).episodes()  # finalised: the index is readable
