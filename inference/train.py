@@ -123,20 +123,23 @@ def perturb_inputs(x: torch.Tensor, strength: float, g: torch.Generator) -> torc
         slower than the demonstrator);
       - a per-pad force scale exp(N(0, strength·AUG_FORCE_LOG)) (the glove on another hand reads
         other forces)."""
-    b, m, n, _ = x.shape
+    if strength <= 0:
+        return x
+    b, _, n, _ = x.shape
+    dev = dict(generator=g, device=x.device)  # g lives on x's device: no host round trip per batch
     y = x.clone()
     theta = x[..., 1]  # (B, M, N)
     lo, hi = AUG_SLOW
-    lo = max(0.05, hi - strength * (hi - lo))  # strength 0: no slowing
-    slow = torch.rand(b, 1, 1, generator=g) < 0.5  # (B, 1, 1)
-    s = torch.where(slow, lo + (hi - lo) * torch.rand(b, 1, 1, generator=g), torch.ones(b, 1, 1))  # (B, 1, 1)
+    lo = max(0.05, hi - strength * (hi - lo))  # a weaker strength narrows the slowing
+    slow = torch.rand(b, 1, 1, **dev) < 0.5  # (B, 1, 1)
+    s = torch.where(slow, lo + (hi - lo) * torch.rand(b, 1, 1, **dev), 1.0)  # (B, 1, 1)
     last = theta[:, -1:]  # (B, 1, N)
     theta = last - s * (last - theta)  # (B, M, N) slowed history, newest sample unchanged
-    y[..., 1] = theta + strength * AUG_THETA_RAD * torch.randn(b, 1, n, generator=g)  # (B, M, N)
+    y[..., 1] = theta + strength * AUG_THETA_RAD * torch.randn(b, 1, n, **dev)  # (B, M, N)
     y[..., 2] = x[..., 2] * s  # (B, M, N) θ̇
-    y[..., 3] = x[..., 3] * torch.exp(strength * AUG_FORCE_LOG * torch.randn(b, 1, n, generator=g))  # (B, M, N)
-    pick = torch.rand(b, generator=g) < 0.5  # (B,) the perturbed windows
-    return torch.where(pick[:, None, None, None], y, x) if strength > 0 else x
+    y[..., 3] = x[..., 3] * torch.exp(strength * AUG_FORCE_LOG * torch.randn(b, 1, n, **dev))  # (B, M, N)
+    pick = torch.rand(b, **dev) < 0.5  # (B,) the perturbed windows
+    return torch.where(pick[:, None, None, None], y, x)
 
 
 def _tensors(w: Windows, device: torch.device) -> dict[str, torch.Tensor]:
@@ -195,7 +198,7 @@ def train(episodes: Sequence[Episode], model_cfg: TKSTGNConfig, cfg: TrainConfig
 
     history: list[dict[str, float]] = []
     best = (float("inf"), -1, copy.deepcopy(model.state_dict()))
-    aug_gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
+    aug_gen = torch.Generator(device=device).manual_seed(cfg.seed * 1000 + rank)
     n = len(w_train)
     steps = max(1, n // (cfg.batch_size * world))
     if rank == 0:
@@ -213,7 +216,7 @@ def train(episodes: Sequence[Episode], model_cfg: TKSTGNConfig, cfg: TrainConfig
             idx = torch.from_numpy(shard[s * cfg.batch_size:(s + 1) * cfg.batch_size]).to(device)
             batch = {k: v.index_select(0, idx) for k, v in data.items()}
             if cfg.augment > 0:
-                batch["x"] = perturb_inputs(batch["x"].cpu(), cfg.augment, aug_gen).to(device)
+                batch["x"] = perturb_inputs(batch["x"], cfg.augment, aug_gen)
             loss = loss_fn(net, net(batch["x"]), batch, weights, cfg.steady_weight,  # type: ignore[arg-type]
                            cfg.force_weight, cfg.force_loss)
             opt.zero_grad(set_to_none=True)
