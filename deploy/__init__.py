@@ -1,4 +1,4 @@
-"""The `glh` command, the embedded router, the `glh up` supervisor, and (later) per-role deploy files.
+"""The `glh` command, the embedded router, the `glh up` supervisor, multi-host role files (deploy/roles/) and the benchmarks.
 
     glh --help
 """

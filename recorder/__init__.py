@@ -1,1 +1,1 @@
-"""Zenoh -> MCAP and Rerun recorder and the reading API (not built yet; see issue 3)."""
+"""Zenoh -> MCAP and Rerun recorder, crash recovery, the reading API and grasp metrics (recorder/FORMAT.md)."""

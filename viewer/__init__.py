@@ -1,4 +1,4 @@
-"""Views of live and recorded sessions: `glh monitor` (terminal) today, Rerun replay and live views next.
+"""Views of live and recorded sessions: `glh monitor` (terminal) and `glh view` (Rerun replay and live views).
 
     glh monitor --rig demo
 """

@@ -1,1 +1,1 @@
-"""The MuJoCo test bench: simulated hand, glove and objects (not built yet; see issue 4)."""
+"""The MuJoCo test bench: simulated hands, glove and objects, the scripted demonstrator and `glh sim` (edge/sim/README.md)."""
