@@ -18,7 +18,7 @@ the run, so the observer does not compete with the pipeline for the CPU. Childre
 --logs (default: a temporary folder, removed).
 
 The checkpoint is a freshly initialised tk-stgn unless --checkpoint is given (latency does not
-depend on the weights). Targets (SPEC §11): glove -> command <= 2 ms median, <= 5 ms p99.
+depend on the weights). Targets: glove -> command <= 2 ms median, <= 5 ms p99.
 """
 
 from __future__ import annotations

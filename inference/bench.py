@@ -9,7 +9,7 @@ when installed, CUDA when present), measured in one run on the same machine:
 P-Time of the forward at batch 1 (median and p99 over --iters calls, after
 warm-up) and throughput in windows/s at each batch size (median of 5 timed
 repeats). The first row per model is the fast path the service uses
-(`--backend auto`). Targets (SPEC §11, issue 5) on 2 CPU cores: tk-stgn
+(`--backend auto`). Targets on 2 CPU cores: tk-stgn
 ≤ 0.3 ms median at batch 1 and ≥ 3,000 windows/s batched (200 rigs × 15 Hz).
 Bounded: about a minute with the defaults.
 """

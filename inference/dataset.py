@@ -8,7 +8,7 @@ the episode's labels and steady-flag marks. It comes from recordings through
 recorder.read (`Recording(paths).load_episode(i)`, MCAP) or from `.npz`
 episode archives written by `save_npz` (quick experiments, caches).
 
-Rules (SPEC §5, §8):
+Rules:
 - steady flag b*_{i,n}: force i has entered its steady state at n when from n on
   it stays within ±5 % of its episode's variation range around its end value;
   the grasp is steady when more than 80 % of the forces are (S-Time). An event
@@ -86,7 +86,7 @@ class Episode:
         return b
 
 
-# ---- the steady-state rule (S-Time, SPEC §8) ---------------------------------------------
+# ---- the steady-state rule (S-Time, paper §V-B) -----------------------------------------
 
 def steady_labels(force: np.ndarray, tolerance: float = STEADY_TOLERANCE, min_range_n: float = 0.05) -> np.ndarray:
     """(T, N) forces -> (T, N) bool: force i is within ±tolerance·range of its end value from n on."""

@@ -1,4 +1,4 @@
-"""The graph shift operator of the hand graph (paper §III-C eq. 2, SPEC §3).
+"""The graph shift operator of the hand graph (paper §III-C eq. 2; the graph: protocol.topology).
 
     python -c "from inference.graph import shift_operator; S = shift_operator(); print(S.shape, S.sum(1).round(2))"
 

@@ -1,4 +1,4 @@
-"""TK-STGN (paper §III-C, SPEC §5) and the comparison models, in one readable module.
+"""TK-STGN (paper §III-C) and the comparison models, in one readable module.
 
     python -c "from inference.model import TKSTGNConfig, build_model; import torch; m = build_model(TKSTGNConfig()); print([t.shape for t in m(torch.rand(2, 4, 25, 4))])"
 

@@ -1,4 +1,4 @@
-"""Key expressions of the glh wire contract (SPEC §4): a builder and a parser.
+"""Key expressions of the glh wire contract (README, "The wire contract"): a builder and a parser.
 
     python -c "from protocol import keys; print(keys.glove_sample('rig1')); print(keys.parse('glh/rig1/glove/raw/tactile'))"
 

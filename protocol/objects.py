@@ -5,7 +5,7 @@
 Mass, hardness, shape, size, material, elastic modulus and grasp mode are the
 paper's Table 1. Hardness is given on the Shore scale the paper measured with
 (HA or HC); `rigid` follows the paper (> 90 HA cannot be deformed). Five objects
-are *seen* (demonstrations), fifteen *unseen* (evaluation), per SPEC §7.
+are *seen* (demonstrations), fifteen *unseen* (evaluation), as in the paper.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The 25-node hand graph of the glove (paper §III-B, SPEC §3), as data.
+"""The 25-node hand graph of the glove (paper §III-B), as data.
 
     python -c "from protocol.topology import NODE_NAMES, EDGES; print(len(NODE_NAMES), len(EDGES))"
 

@@ -1,4 +1,4 @@
-"""Grasp metrics of paper §V-B (SPEC §8), computed from recordings: real glove sessions and the bench alike.
+"""Grasp metrics of paper §V-B, computed from recordings: real glove sessions and the bench alike.
 
     python -c "from recorder.metrics import attempts_from_recording, summarize; print(summarize(attempts_from_recording('bench/recordings/tk-stgn.mcap')))"
 

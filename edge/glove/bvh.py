@@ -9,7 +9,7 @@ raises: it is counted in `stats` (frames_bad, bytes_skipped, last_error) and
 the parser resynchronises at the next header token or text frame, so one
 malformed packet between two good ones loses only itself.
 
-Wire format (shared/protocols.md, "Noitom Axis Neuron / Axis Studio BVH broadcast"):
+Wire format (Noitom Axis Neuron / Axis Studio BVH broadcast):
 
 - binary: 64-byte little-endian header (token1 0xDDFF at 0, version u8x4 at 2,
   DataCount u16 at 6, WithDisp u8 at 8, WithReference u8 at 9, AvatarIndex u32
@@ -38,7 +38,7 @@ defined as `HIERARCHY_69` but is *inferred, not verified*, so it is opt-in
 (``BvhStreamParser(hierarchies=(59, 60, 69))``): by default a 69-joint frame is
 a counted error that names DataCount and the flags.
 
-Joint angle θ (SPEC §3: flexion/extension, Thumb1 = abduction, 0 = extended).
+Joint angle θ (flexion/extension, Thumb1 = abduction, 0 = extended).
 Rather than trusting one Euler channel, each hand joint's local rotation
 R = R(R1)·R(R2)·R(R3) (axes from the rotation order, default YXZ: R = Ry·Rx·Rz)
 turns the bone's rest axis a into v = R·a, and θ = atan2(v·p, v·a) with p the
@@ -85,7 +85,7 @@ from protocol.topology import HAND_JOINTS, NUM_HAND_JOINTS
 
 # --------------------------------------------------------------------------- wire constants
 
-HEADER = struct.Struct("<HBBBBHBBI32sIIIIH")  # 64 bytes, offsets as in protocols.md
+HEADER = struct.Struct("<HBBBBHBBI32sIIIIH")  # 64 bytes, offsets as listed above
 HEADER_SIZE = HEADER.size
 TOKEN1 = 0xDDFF
 TOKEN2 = 0xEEFF

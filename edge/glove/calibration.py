@@ -7,7 +7,7 @@ ADC count is proportional to the pad's conductance G = 1/R:
 
     G = counts / full_scale_counts            (dimensionless, 0..1; full scale 65535)
 
-FSR conductance is close to linear in force (protocols.md, "Tactile array"),
+FSR conductance is close to linear in force (edge/glove/TACTILE.md),
 so per pad, with x = G - G0 (G0 = the no-load conductance, from the baseline
 averaged over ~10 frames):
 

@@ -1,4 +1,4 @@
-"""The hand-controller: force-position hybrid mapping, hand profiles, drivers, safety (SPEC §6).
+"""The hand-controller: force-position hybrid mapping, hand profiles, drivers, safety (edge/hand/README.md).
 
     glh hand profiles && glh hand --rig demo --profile inspire-right --driver inspire --port sim://inspire
 

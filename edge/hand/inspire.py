@@ -3,7 +3,7 @@
     glh hand --rig demo --profile inspire-right --driver inspire --port sim://inspire
     glh hand --rig lab1 --profile inspire-left --driver inspire --port /dev/ttyUSB0
 
-Frames (protocols.md "Inspire RH56", verified): request `EB 90 | id | len |
+Frames (verified): request `EB 90 | id | len |
 cmd | addr_lo addr_hi | data… | cs`, response header `90 EB`; len counts cmd
 to the end of data; cs = sum of every byte after the 2-byte header, & 0xFF;
 16-bit values little-endian. Read 0x11 asks for `nbytes` from `addr`; write

@@ -1,4 +1,4 @@
-"""Force-position hybrid mapping (paper §III-D, SPEC §6): c = Γθ (θ̂ - θ) + Γh (ĥ - h).
+"""Force-position hybrid mapping (paper §III-D): c = Γθ (θ̂ - θ) + Γh (ĥ - h).
 
     python -c "from edge.hand.mapping import demo; demo()"
 

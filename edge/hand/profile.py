@@ -1,4 +1,4 @@
-"""Hand profiles: one TOML file per robotic hand, the data of the hybrid mapping (SPEC §6).
+"""Hand profiles: one TOML file per robotic hand, the data of the hybrid mapping (edge/hand/README.md).
 
     glh hand profiles && glh hand check inspire-right
     python -c "from edge.hand.profile import load_profile; print(load_profile('ti5-right-no-pinky'))"

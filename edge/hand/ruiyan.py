@@ -3,7 +3,7 @@
     glh hand --rig demo --profile ry-h1-left --driver ruiyan --can-interface virtual
     glh hand --rig lab2 --profile ry-h1-left --driver ruiyan --can-interface socketcan --can-channel can0
 
-Frames (protocols.md "Ruiyan", verified from public scripts): standard 11-bit
+Frames (verified from public scripts): standard 11-bit
 id = motor id 1-6 (0 = broadcast), replies on 0x100 + id; 1 Mbit/s.
 0xAA: `[AA, posL, posH, spdL, spdH, curL, curH, 00]`, position 0-4095 over
 the full stroke. A reply is one little-endian u64 bitfield: cmd 8 bits,

@@ -3,7 +3,7 @@
     glh hand --rig demo --profile ti5-right --driver ti5 --port sim://ti5
     glh hand --rig lab3 --profile ti5-right-no-pinky --driver ti5 --port /dev/ttyUSB1
 
-Frames (protocols.md "Ti5", from the vendor's ROS SDK, details inferred):
+Frames (from the vendor's ROS SDK, details inferred):
 18 bytes `FF FF | 03 | mode | … | FF FF`, no checksum; batch mode 0xA3 carries
 6 × (angle byte, 00). The batch frame has no force limit and the hand sends
 no reply, so the driver is open loop: read() reports the last set-points with

@@ -1,4 +1,4 @@
-"""`glh bench grasp`: the paper's §V experiments on the MuJoCo bench (issue 7).
+"""`glh bench grasp`: the paper's §V experiments on the MuJoCo bench.
 
     glh bench grasp --preset table3 --json table3.json
     glh bench grasp --preset table3 --quick                 # CI smoke test

@@ -1,4 +1,4 @@
-"""BVH broadcast parsing: frames built byte by byte from shared/protocols.md, never with the module's encoders.
+"""BVH broadcast parsing: frames built byte by byte from the documented offsets, never with the module's encoders.
 
     .venv/bin/pytest -q tests/edge/glove/test_bvh.py
 """
@@ -27,7 +27,7 @@ REFERENCE = [500.0, 501.0, 502.0, 503.0, 504.0, 505.0]
 
 def header(count: int, disp: int, ref: int, *, avatar_index: int = 0, name: bytes = b"Avatar00",
            frame_index: int = 0, token1: int = 0xDDFF, token2: int = 0xEEFF) -> bytes:
-    """The 64-byte binary header, field by field at the offsets of protocols.md."""
+    """The 64-byte binary header, field by field at the offsets of the wire format."""
     h = bytearray(64)
     struct.pack_into("<H", h, 0, token1)
     h[2:6] = bytes([3, 2, 1, 0])  # build, revision, minor, major

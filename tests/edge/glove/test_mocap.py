@@ -2,7 +2,7 @@
 
     .venv/bin/pytest -q tests/edge/glove/test_mocap.py
 
-Frames are built here with struct.pack from the offsets of shared/protocols.md.
+Frames are built here with struct.pack from the offsets in edge/glove/bvh.py's docstring.
 Every wait is on the receiver's condition (or a socket timeout), bounded.
 """
 

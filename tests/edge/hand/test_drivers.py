@@ -1,4 +1,4 @@
-"""Byte-exact frames from protocols.md (literal bytes here, not built by the code under test) and
+"""Byte-exact frames of the vendor protocols (literal bytes here, not built by the code under test) and
 request/response through the simulated devices."""
 
 import time
@@ -15,7 +15,7 @@ from protocol.errors import ConfigError, DriverError
 H = bytes.fromhex
 
 
-# ---- Inspire: every worked frame of protocols.md ------------------------------------------
+# ---- Inspire: worked request/response frames ---------------------------------------------
 
 def test_inspire_angle_set_all_open():
     assert inspire.write_request(1, 1486, inspire.pack_i16([1000] * 6)) == H(
