@@ -9,8 +9,12 @@ mask, everything else as msgpack scalars, lists and maps.
 
 `decode(payload, key)` validates schema, version, field set, types, shapes,
 finiteness and ranges, that the schema fits the key, and that the rig in the
-message is the rig of the key. Any failure raises exactly one exception type,
-`DecodeError`, naming the key and the reason.
+message is the rig of the key. Every field of a payload is untrusted, its type
+too (`{"schema": [1], "v": 1}` is an unknown schema, not a crash). Any failure
+of the payload raises exactly one exception type, `DecodeError`, naming the
+key and the reason, chained to the error that found it (`__cause__`); only the
+errors a bad payload can cause are caught, so a bug in this module still
+surfaces as itself.
 """
 
 from __future__ import annotations
@@ -145,12 +149,20 @@ def _names(cls: type[Message]) -> frozenset[str]:
 
 def decode(payload: bytes | bytearray | memoryview, key: str | None = None, expect: type[M] | None = None) -> M:
     """Decode and validate one payload received on `key`; raise DecodeError(key, reason)."""
-    try:
-        return _decode(bytes(payload), key, expect)  # type: ignore[return-value]
-    except DecodeError:
-        raise
-    except Exception as e:  # noqa: BLE001 - every failure becomes the one DecodeError
-        raise DecodeError(key, str(e) or type(e).__name__) from None
+    if not isinstance(payload, (bytes, bytearray, memoryview)):
+        raise DecodeError(key, f"payload must be bytes, got {type(payload).__name__}")
+    return _decode(bytes(payload), key, expect)  # type: ignore[return-value]
+
+
+def _short(v: Any, n: int = 60) -> str:
+    """repr(v) cut to n characters: a hostile payload's values go into log lines."""
+    r = repr(v)
+    return r if len(r) <= n else r[: n - 3] + "..."
+
+
+#: what msgpack.unpackb raises on hostile bytes (ExtraData, FormatError, StackError and UnicodeDecodeError are
+#: ValueErrors; a map key that is no str is a ValueError with strict_map_key; a huge int an OverflowError)
+_MSGPACK_ERRORS = (ValueError, TypeError, OverflowError, msgpack.exceptions.UnpackException)
 
 
 def _decode(payload: bytes, key: str | None, expect: type[Message] | None) -> Message:
@@ -158,32 +170,32 @@ def _decode(payload: bytes, key: str | None, expect: type[Message] | None) -> Me
         raise DecodeError(key, f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
     try:
         obj = msgpack.unpackb(payload, raw=False, strict_map_key=True, max_bin_len=MAX_PAYLOAD_BYTES)
-    except Exception as e:  # noqa: BLE001
-        raise DecodeError(key, f"not msgpack ({type(e).__name__}: {e})") from None
+    except _MSGPACK_ERRORS as e:  # malformed bytes, bad UTF-8, a non-text map key, nesting too deep
+        raise DecodeError(key, f"not msgpack ({type(e).__name__}: {e})") from e
     if not isinstance(obj, dict):
         raise DecodeError(key, f"expected a msgpack map, got {type(obj).__name__}")
     schema, version = obj.pop("schema", None), obj.pop("v", None)
     cls = BY_SCHEMA.get(schema) if isinstance(schema, str) else None
     if cls is None:
-        raise DecodeError(key, f"unknown schema {schema!r}")
-    if version != cls.VERSION:
-        raise DecodeError(key, f"{schema} version {version!r} not supported (this build reads v{cls.VERSION})")
+        raise DecodeError(key, f"unknown schema {_short(schema)}")
+    if type(version) is not int or version != cls.VERSION:
+        raise DecodeError(key, f"{schema} version {_short(version)} not supported (this build reads v{cls.VERSION})")
     if expect is not None and cls is not expect:
         raise DecodeError(key, f"expected {expect.SCHEMA}, got {schema}")
     if key is not None:
         try:
             want, rig = _key_info(key)
         except KeyExprError as e:
-            raise DecodeError(key, str(e)) from None
+            raise DecodeError(key, str(e)) from e
         if want is not None and cls is not want:
             raise DecodeError(key, f"{schema} does not belong on this key (expected {want.SCHEMA})")
         if obj.get("rig") != rig:
-            raise DecodeError(key, f"message rig {obj.get('rig')!r} differs from the key's rig {rig!r}")
+            raise DecodeError(key, f"message rig {_short(obj.get('rig'))} differs from the key's rig {rig!r}")
     fields = _fields(cls)
     names = _names(cls)
     unknown = sorted(str(k) for k in obj if k not in names)
     if unknown:
-        raise DecodeError(key, f"{schema}: unknown field(s) {', '.join(unknown)}")
+        raise DecodeError(key, f"{schema}: unknown field(s) {_short(', '.join(unknown))}")
     kwargs: dict[str, Any] = {}
     for f in fields:
         if f.name not in obj:
@@ -193,11 +205,11 @@ def _decode(payload: bytes, key: str | None, expect: type[Message] | None) -> Me
         try:
             kwargs[f.name] = _decode_field(f, obj[f.name])
         except ValueError as e:
-            raise DecodeError(key, f"{schema}: {e}") from None
+            raise DecodeError(key, f"{schema}: {e}") from e
     try:
         return cls(**kwargs)
-    except (ValueError, TypeError) as e:
-        raise DecodeError(key, f"{schema}: {e}") from None
+    except ValueError as e:  # validate(): shapes, ranges, finiteness, cross-field rules
+        raise DecodeError(key, f"{schema}: {e}") from e
 
 
 #: message type -> the key kind it is published on: the inverse of KEY_SCHEMAS (events go on `event`;

@@ -187,3 +187,37 @@ def test_constructor_validates():
     with pytest.raises(ValueError, match="seq"):
         Event("rig1", -1, 0, "start")
     assert math.isclose(Target("rig1", 0, 0, 0, "m", np.zeros((1, 25)), np.zeros((1, 25)), 1).steady_prob, 1.0)
+
+
+_WRONG = ([1], {"a": 1}, None, True, 1.5, -1, 2**64 - 1, "x", b"\x00\x01\x02", float("nan"), float("inf"),
+          "y" * 100_000, [0.0] * 1000)
+
+
+@pytest.mark.parametrize("cls", MESSAGE_TYPES, ids=lambda c: c.__name__)
+@settings(max_examples=3, deadline=None)
+@given(data=st.data())
+def test_wrong_types_in_every_field_raise_decode_error(cls, data):
+    """Every field of every message type, and schema and version, with values of every wrong type."""
+    good = _raw_map(data.draw(messages(cls)))
+    key = codec.key_for(codec.decode(msgpack.packb(good, use_bin_type=True)))
+    for name in list(good):
+        for bad in _WRONG:
+            m = dict(good, **{name: bad})
+            try:
+                codec.decode(msgpack.packb(m, use_bin_type=True), key)
+            except DecodeError as e:
+                assert len(e.reason) < 400, (name, bad)  # a hostile value is not echoed whole into a log line
+                continue
+            # a few substitutions are valid values of the field (1.5 as a float field, "x" as a text field)
+            assert name not in ("schema", "v"), (name, bad)
+
+
+def test_the_13_byte_list_schema_is_a_decode_error_and_errors_are_chained():
+    with pytest.raises(DecodeError, match="unknown schema"):
+        codec.decode(msgpack.packb({"schema": [1], "v": 1}), "glh/rig1/target")
+    with pytest.raises(DecodeError) as e:
+        codec.decode(b"\xc1", "glh/rig1/target")
+    assert isinstance(e.value.__cause__, ValueError)  # the msgpack error is kept, not swallowed
+    with pytest.raises(DecodeError) as e:
+        codec.decode("not bytes", "glh/rig1/target")  # type: ignore[arg-type]
+    assert "bytes" in e.value.reason
