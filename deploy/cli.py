@@ -15,20 +15,21 @@ import sys
 
 #: command -> ("module:function", one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "up": ("deploy.up:main", "the main job on this machine: router, glove publisher and live monitor, supervised"),
+    "up": ("deploy.up:main", "this machine's services, supervised: router, recorder + sim world, TK-STGN, hand "
+           "(--sim) or synthetic glove + monitor"),
     "router": ("deploy.router:main", "an embedded Zenoh router (listens on tcp/127.0.0.1:7447 by default)"),
     "glove": ("edge.glove.publisher:main", "the wearable edge publisher: glove samples, raw frames, events"),
     "monitor": ("viewer.monitor:main", "print what arrives: rate, latency, gaps, force bar per finger"),
     "calibrate": ("edge.glove.calibrate:main", "per-pad tactile calibration from standard weights"),
-    "hand": ("edge.hand.cli:main", "the hand-controller: hybrid mapping, profiles, drivers, safety"),
+    "hand": ("edge.hand.cli:main", "the hand-controller: hybrid mapping, profiles, drivers, safety; `glh hand profiles`, `check`"),
     "record": ("recorder.cli:main", "record every glh/** key to MCAP + Rerun; `glh record recover FILE`"),
     "train": ("inference.train:main", "train TK-STGN or a comparison model from recordings"),
     "eval": ("inference.evaluate:main", "compare checkpoints on held-out episodes against repeat-last"),
     "infer": ("inference.serve:main", "the inference service: glove samples in, targets out (CUDA if present)"),
     "view": ("viewer.cli:main", "replay a recording (.mcap / .rrd / directory) or watch live in Rerun"),
-    "sim": ("edge.sim.cli:main", "the MuJoCo test bench: `glh sim demos`, `glh sim hold`, `glh sim scene`"),
-    "deploy": ("deploy.deploy_cli:main", "multi-host deployment: `glh deploy certs`, `check ROLE`, `render`"),
-    "bench": ("deploy.bench:main", "benchmarks: recorder, sim, inference, pipeline, grasp"),
+    "sim": ("edge.sim.cli:main", "the MuJoCo test bench: `glh sim demos`, `hold`, `world` (physics over Zenoh), `scene`"),
+    "deploy": ("deploy.deploy_cli:main", "multi-host deployment: `glh deploy certs`, `check ROLE`, `render`, `users`"),
+    "bench": ("deploy.bench:main", "benchmarks: recorder, inference, pipeline, view, grasp, sim"),
 }
 
 USAGE = """usage: glh <command> [options]
@@ -39,7 +40,8 @@ commands:
 {commands}
 
 examples:
-  glh up --duration 30                      # the whole local pipeline, synthetic glove
+  glh up --sim                              # the whole pipeline on the simulator, then a grasp summary
+  glh up --duration 30                      # synthetic gloves, recorder and monitor for 30 s
   glh router &                              # a router on tcp/127.0.0.1:7447
   glh glove --source synthetic --rig demo   # publish glh/demo/glove/sample at 15 Hz
   glh monitor --rig demo                    # watch it arrive

@@ -114,7 +114,7 @@ EXAMPLES = """examples:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="glh bench inference", description=__doc__.split("\n\n")[0].strip("` "),
+    p = argparse.ArgumentParser(prog="glh bench inference", description=__doc__.split("\n\n")[0].replace("`", ""),
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EXAMPLES)
     p.add_argument("--models", default="tk-stgn,act", help="comma-separated (default: tk-stgn,act)")
     p.add_argument("--checkpoint", nargs="+", default=None, metavar="FILE", help="bench these checkpoints instead")

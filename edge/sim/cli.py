@@ -34,6 +34,28 @@ def _objects(spec: str) -> list[str]:
         raise SystemExit(f"glh sim: --objects: {e}") from None
 
 
+def _sub(description: str, *examples: str) -> dict:
+    return {"description": description, "formatter_class": argparse.RawDescriptionHelpFormatter,
+            "epilog": "examples:\n" + "\n".join(f"    {e}" for e in examples)}
+
+
+SUB_HELP = {
+    "demos": _sub("Record scripted demonstrations of the objects, one MCAP per demonstrator in --out\n"
+                  "(the recorder's format: train on it with `glh train --data OUT`).",
+                  "glh sim demos --objects seen --grasps 30 --out demos/",
+                  "glh sim demos --objects bottleS,jar --grasps 5 --demonstrators hand-15.5cm-left --randomize --out d/"),
+    "hold": _sub("Print how often the scripted demonstrator holds each object through the lift (no files).",
+                 "glh sim hold --objects seen --grasps 20",
+                 "glh sim hold --objects all --grasps 10 --json hold.json"),
+    "world": _sub("Run the physics as a Zenoh process: glove samples out, the hand-controller's commands in,\n"
+                  "in real time or --lockstep (edge/sim/README.md).",
+                  "glh sim world --rig demo --profile sim --objects seen --lockstep",
+                  "glh hand --rig demo --profile sim --driver sim --port zenoh://   # the hand that closes the loop"),
+    "scene": _sub("Print the generated MJCF of one object with a glove-wearing or robotic hand (open it in MuJoCo's viewer).",
+                  "glh sim scene --object bottleS --skeleton hand-15.5cm-left --profile inspire-right > scene.xml"),
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="glh sim", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -41,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="cmd", required=True)
     for name, helptext in (("demos", "record demonstrations through the recorder's writer"),
                            ("hold", "hold rate of the scripted demonstrator per object")):
-        s = sub.add_parser(name, help=helptext)
+        s = sub.add_parser(name, help=helptext, **SUB_HELP[name])
         s.add_argument("--objects", default="seen", help="seen | unseen | all | name,name (default: seen)")
         s.add_argument("--grasps", type=int, default=30 if name == "demos" else 10, help="attempts per object")
         s.add_argument("--demonstrators", default="hand-15.5cm-left,hand-18.5cm-right",
@@ -57,10 +79,12 @@ def build_parser() -> argparse.ArgumentParser:
         else:
             s.add_argument("--json", type=Path, help="also write the figures as flat JSON")
     from edge.sim.world_service import add_arguments
-    add_arguments(sub.add_parser("world", help="the physics over Zenoh: glove/sample out, command in"))
-    s = sub.add_parser("scene", help="print the generated MJCF")
-    s.add_argument("--object", default="bottleS")
-    s.add_argument("--skeleton", default="hand-18.5cm-right")
+    add_arguments(sub.add_parser("world", help="the physics over Zenoh: glove/sample out, command in",
+                                 **SUB_HELP["world"]))
+    s = sub.add_parser("scene", help="print the generated MJCF", **SUB_HELP["scene"])
+    s.add_argument("--object", default="bottleS", help="object of the catalogue (default: bottleS)")
+    s.add_argument("--skeleton", default="hand-18.5cm-right",
+                   help="glove skeleton template or TOML path (default: hand-18.5cm-right)")
     s.add_argument("--profile", default="human", help="human | a hand profile name (inspire-right, sim, ...)")
     return p
 

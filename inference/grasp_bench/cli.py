@@ -33,7 +33,7 @@ presets: table3, table4, robustness, hands, dataset-growth (see inference/grasp_
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="glh bench grasp", description=__doc__.split("\n\n")[0].strip("`"),
+    p = argparse.ArgumentParser(prog="glh bench grasp", description=__doc__.split("\n\n")[0].replace("`", ""),
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EXAMPLES)
     p.add_argument("--preset", choices=("table3", "table4", "robustness", "hands", "dataset-growth"))
     p.add_argument("--approach", default="human,tk-stgn,admittance",
