@@ -60,7 +60,7 @@ def make_certs(out: str | Path, roles: tuple[str, ...] | list[str] = ROLES, sans
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    now = dt.datetime.now(dt.timezone.utc) - dt.timedelta(minutes=5)
+    now = dt.datetime.now(dt.UTC) - dt.timedelta(minutes=5)
     ca_key_p, ca_p = out / "ca.key", out / "ca.pem"
     if ca_key_p.exists() and ca_p.exists():  # reuse: new role certs stay valid against the deployed CA
         ca_key = serialization.load_pem_private_key(ca_key_p.read_bytes(), None)

@@ -154,7 +154,7 @@ class FaultProxy:
         while not self._stop.is_set():
             try:
                 c, _ = self._sock.accept()
-            except (TimeoutError, socket.timeout):
+            except TimeoutError:
                 continue
             except OSError:
                 return
@@ -208,7 +208,7 @@ class FaultProxy:
             while not self._stop.is_set():
                 try:
                     data, _ = up.recvfrom(65536)
-                except (TimeoutError, socket.timeout):
+                except TimeoutError:
                     continue
                 except OSError:
                     return
@@ -219,7 +219,7 @@ class FaultProxy:
         while not self._stop.is_set():
             try:
                 data, src = self._sock.recvfrom(65536)
-            except (TimeoutError, socket.timeout):
+            except TimeoutError:
                 continue
             except OSError:
                 return
@@ -273,7 +273,7 @@ class FaultProxy:
             while not self._stop.is_set():
                 try:
                     c, _ = srv.accept()
-                except (TimeoutError, socket.timeout):
+                except TimeoutError:
                     continue
                 except OSError:
                     return

@@ -20,7 +20,7 @@ surfaces as itself.
 from __future__ import annotations
 
 import dataclasses
-from functools import lru_cache
+from functools import lru_cache, cache
 from typing import Any, TypeVar
 
 import msgpack
@@ -53,12 +53,12 @@ def schema_for_key(key_expr: str) -> type[Message] | None:
     return KEY_SCHEMAS.get(f"{k.kind}/{k.name}" if k.kind == "glove/raw" else k.kind)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _fields(cls: type[Message]) -> tuple[dataclasses.Field, ...]:
     return message_fields(cls)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _layout(cls: type[Message]) -> tuple[tuple[str, str], ...]:
     """(field name, kind) of every field, in declaration order: the encoder's plan."""
     return tuple((f.name, f.metadata["kind"]) for f in message_fields(cls))
@@ -99,7 +99,7 @@ def encode(msg: Message, validate: bool = True) -> bytes:
 _LITTLE = np.dtype(np.float32).byteorder == "=" and np.little_endian
 
 
-@lru_cache(maxsize=None)
+@cache
 def _array_plan(f: dataclasses.Field) -> tuple[tuple, int, int | None]:
     """(shape, floats per row, total floats or None for a variable leading dimension) of an array field."""
     shape = f.metadata["shape"]
@@ -142,7 +142,7 @@ def _key_info(key: str) -> tuple[type[Message] | None, str]:
     return schema_for_key(key), keys.parse(key).rig
 
 
-@lru_cache(maxsize=None)
+@cache
 def _names(cls: type[Message]) -> frozenset[str]:
     return frozenset(f.name for f in message_fields(cls))
 

@@ -27,15 +27,15 @@ unfinished chunk and never hangs. A file that is not MCAP raises
 from __future__ import annotations
 
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import IO, Iterator
 
 import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Message as McapMessage, Metadata, Schema
+from mcap.records import Channel, Message as McapMessage, Metadata
 from mcap.stream_reader import StreamReader
 
 from protocol import codec
@@ -99,7 +99,7 @@ class EpisodeArrays:
     raw_counts: dict[str, int] = field(default_factory=dict)  # raw keys -> messages in the episode
 
     @property
-    def T(self) -> int:  # noqa: N802 - the paper's symbol
+    def T(self) -> int:
         return len(self.t_capture_ns)
 
 

@@ -35,9 +35,10 @@ The viewer (viewer/convert.py) adds, from the same messages:
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Literal
+from typing import Any, Literal
 
 import msgpack
 import numpy as np

@@ -14,8 +14,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from functools import lru_cache
-from typing import Any, Callable
+from collections.abc import Callable
+from functools import cache
+from typing import Any
 
 from protocol.messages import BY_SCHEMA, Message
 
@@ -41,7 +42,7 @@ FIELD_SCHEMAS: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] = {
 }
 
 
-@lru_cache(maxsize=None)
+@cache
 def _schema(name: str) -> str:
     cls: type[Message] = BY_SCHEMA[name]
     props: dict[str, Any] = {"schema": {"const": cls.SCHEMA}, "v": {"const": cls.VERSION}}

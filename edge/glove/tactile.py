@@ -23,8 +23,8 @@ import logging
 import struct
 import threading
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Callable, Iterable
 
 import numpy as np
 import serial
@@ -375,7 +375,7 @@ class TactileReader:
             if data:
                 try:
                     self._handle(data)
-                except Exception:  # noqa: BLE001 - a bug here must not kill the source
+                except Exception:  # a bug here must not kill the source
                     log.exception("tactile board: error handling data")
                     with self._cond:
                         self._extra.thread_errors += 1

@@ -29,7 +29,7 @@ import select
 import threading
 import time
 import tty
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import serial

@@ -38,8 +38,9 @@ import re
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable, Literal, Protocol, get_args
+from typing import Literal, Protocol, get_args
 
 import numpy as np
 

@@ -26,9 +26,9 @@ import os
 import sys
 import time
 from collections import defaultdict, deque
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
-from typing import Iterator, Sequence
 
 import numpy as np
 

@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from deploy import deploy_cli
-from deploy.certs import common_name, make_certs
+from deploy.certs import common_name
 from deploy.faultproxy import FaultProxy
 from deploy.zenoh_roles import ROLES, role_config
 from edge.hand.controller import ControllerConfig, Inbox

@@ -71,7 +71,7 @@ def test_impossible_skeleton_is_refused(tmp_path):
     sk = load_skeleton("hand-18.5cm-right")
     bones = sk.bone_length_m.copy()
     bones[3] = 0.2  # a 20 cm distal phalanx
-    text = "\n".join([f'id = "giant"', 'side = "right"', "hand_length_m = 0.185", "[bone_length_m]"] +
+    text = "\n".join(['id = "giant"', 'side = "right"', "hand_length_m = 0.185", "[bone_length_m]"] +
                      [f"{n} = {v}" for n, v in zip(__import__("protocol.topology").topology.NODE_NAMES, bones)])
     (tmp_path / "giant.toml").write_text(text)
     with pytest.raises(ConfigError, match="Index3"):
