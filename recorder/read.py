@@ -99,7 +99,7 @@ class EpisodeArrays:
     raw_counts: dict[str, int] = field(default_factory=dict)  # raw keys -> messages in the episode
 
     @property
-    def T(self) -> int:
+    def T(self) -> int:  # the paper's symbol
         return len(self.t_capture_ns)
 
 
