@@ -219,24 +219,29 @@ class Scoreboard:
         return sr + (f"   last: {last[0]} {last[1]} {'held' if last[2] else 'dropped'}" if last else "")
 
 
-def summary(out_dir: Path, since: float, rigs: list[str] | None = None) -> str:
-    """Per-object table of `rigs`' episodes in the recordings written since `since` (time.time())."""
+def summary(out_dir: Path, since: float, rigs: list[str] | None = None, grasps: bool = True) -> str:
+    """Per-object table of `rigs`' episodes in the recordings written since `since` (time.time());
+    `grasps=False` (synthetic gloves: no hand grasped anything): only the episode count and the replay line."""
     from recorder import metrics
 
     files = sorted(p for p in out_dir.glob("*.mcap") if p.stat().st_mtime >= since)
     if not files:
         return f"no recording in {out_dir}"
     attempts = metrics.attempts_from_recording(files, rigs=rigs)
+    replay = f"Replay: glh view {files[0] if len(files) == 1 else out_dir}"
+    if not grasps:
+        return f"{len(attempts)} synthetic glove episode(s) recorded, no grasps to score.  {replay}"
     if not attempts:
         return f"no grasp episodes in {', '.join(map(str, files))}"
 
     def n(v: float, w: int) -> str:
-        return f"{v:>{w}.2f}" if v == v else f"{'-':>{w}}"  # NaN: no successful attempt to measure
+        return f"{v:>{w}.2f}" if v == v else f"{'—':>{w}}"  # NaN: no successful attempt to measure
 
     def row(label: str, group: list) -> str:
         m = metrics.summarize(group)
+        at = (f"{m['fem_at_mean_n']:>9.2f} ± {m['fem_at_std_n']:<4.2f}" if m["n_selected"] else f"{'—':>16}")
         return (f"{label:<14}{len(group):>9}{sum(a.success for a in group):>9}"
-                f"{n(m['fem_at_mean_n'], 9)} ± {m['fem_at_std_n']:<4.2f}{n(m['fem_ke_n'], 10)}"
+                f"{at}{n(m['fem_ke_n'], 10)}"
                 f"{n(m['fem_mae_n'], 11)}{n(m['s_time_s'], 10)}{n(m['p_time_ms'], 11)}")
 
     rows = [f"{'object':<14}{'attempts':>9}{'success':>9}{'FEM-AT N':>16}{'FEM-KE N':>10}{'FEM-MAE N':>11}"
@@ -244,7 +249,7 @@ def summary(out_dir: Path, since: float, rigs: list[str] | None = None) -> str:
     rows += [row(obj, group) for obj, group in metrics.per_object(attempts).items()]
     rows.append(row("all", attempts))
     s = metrics.summarize(attempts)
-    rows.append(f"SR {s['sr_pct']:.0f} %.  Replay: glh view {files[0] if len(files) == 1 else out_dir}")
+    rows.append(f"SR {s['sr_pct']:.0f} %.  {replay}")
     return "\n".join(rows)
 
 
@@ -343,5 +348,5 @@ def main(argv: list[str] | None = None) -> int:
         print(f"glh up: {rig}: {v.samples} samples, {v.gaps} gaps, {v.bad} malformed", file=sys.stderr)
     for e in sup.events:
         print(f"glh up: event: {e}", file=sys.stderr)
-    print(summary(a.out, t_wall, rigs))
+    print(summary(a.out, t_wall, rigs, grasps=a.sim))
     return 0
