@@ -243,7 +243,7 @@ def load_publisher_main(endpoint: str, rigs: int, seconds: float) -> int:
             if delay > 0:
                 time.sleep(delay)
             late += delay < -period  # this tick started more than a period late: the publisher fell behind
-            for s, pub in zip(base, pubs):
+            for s, pub in zip(base, pubs, strict=True):
                 s.seq = k
                 s.angle_rad = rng.uniform(0, 1, 25).astype(np.float32)
                 s.t_capture_ns = time.time_ns()

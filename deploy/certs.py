@@ -25,7 +25,8 @@ def _name(cn: str):
     from cryptography.x509.oid import NameOID
     from cryptography import x509
 
-    return x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "glh"), x509.NameAttribute(NameOID.COMMON_NAME, cn)])
+    return x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "glh"),
+                      x509.NameAttribute(NameOID.COMMON_NAME, cn)])
 
 
 def _write_key(path: Path, key) -> None:
@@ -73,7 +74,8 @@ def make_certs(out: str | Path, roles: tuple[str, ...] | list[str] = ROLES, sans
               .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
               .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
                                            content_commitment=False, key_encipherment=False, data_encipherment=False,
-                                           key_agreement=False, encipher_only=False, decipher_only=False), critical=True)
+                                           key_agreement=False, encipher_only=False, decipher_only=False),
+                             critical=True)
               .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), critical=False)
               .sign(ca_key, hashes.SHA256()))
         _write_key(ca_key_p, ca_key)
@@ -85,8 +87,8 @@ def make_certs(out: str | Path, roles: tuple[str, ...] | list[str] = ROLES, sans
                 .public_key(key.public_key()).serial_number(x509.random_serial_number())
                 .not_valid_before(now).not_valid_after(now + dt.timedelta(days=days))
                 .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-                .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
-                               critical=False)
+                .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
+                                                      ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
                 .add_extension(_sans((sans or {}).get(role, [])), critical=False)
                 .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False)
                 .sign(ca_key, hashes.SHA256()))

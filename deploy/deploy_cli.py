@@ -253,7 +253,7 @@ def render(out: Path, security: str = "tls", cert_dir: str | None = None, router
 
 
 EPILOG = """examples:
-  glh deploy certs --out /etc/glh/certs                       # CA + router, wearable, inference, hand, recorder, operator
+  glh deploy certs --out /etc/glh/certs                       # CA + certificates for all six roles
   glh deploy certs --out certs --san router=glh-router.local,10.0.0.1 --roles router,hand
   glh deploy check inference                                  # validate deploy/roles/inference.toml + its zenoh JSON5
   glh deploy check router --certs /etc/glh/certs              # ... and the certificate files it names

@@ -16,7 +16,7 @@ file cannot run code) in the nanoGPT manner:
 `load_model(path)` alone rebuilds the model; a corrupted file, a file that is
 not a glh checkpoint, another format or model version, or weights that do not
 fit the config each raise CheckpointError naming what does not match.
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 
@@ -121,7 +121,8 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     except Exception as e:  # noqa: BLE001 - truncated, corrupted, or not a torch file at all
         raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {str(e)[:200]})") from None
     if not isinstance(ck, dict) or ck.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: not a glh checkpoint (format {ck.get('format') if isinstance(ck, dict) else type(ck).__name__!r})")
+        what = ck.get("format") if isinstance(ck, dict) else type(ck).__name__
+        raise CheckpointError(f"{path}: not a glh checkpoint (format {what!r})")
     if ck.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"{path}: checkpoint format version {ck.get('format_version')!r}, "
                               f"this build reads {FORMAT_VERSION}")

@@ -18,7 +18,7 @@ Rules:
   it. An invalid pad's force is zeroed (input) and masked out of the loss.
 - splits are by episode, never by window; normalisation statistics come from
   the training split only.
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 

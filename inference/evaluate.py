@@ -11,7 +11,8 @@ newest or the next sample above CONTACT_N: repeat-last is exact on the rest),
 the steady-flag accuracy (b̂ > 0 against b*), and the
 same for the baseline that repeats the newest sample (its steady flag is the
 majority class). `--from-phase closing` evaluates the part of each
-demonstration a `glh train --from-phase closing` model learned. `--per-node` adds the per-node θ and h MAE at the first step.
+demonstration a `glh train --from-phase closing` model learned. `--per-node` adds the per-node θ and
+h MAE at the first step.
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ the eager model). Backends:
            2.6x at 8, 1.6x at 32, 1.5x at 64, 1.0x at 128 and 256); else torch
 
 Both take and give numpy: x (B, M, 25, 4) float32 -> θ̂ (B, P, 25), ĥ (B, P, 25), b̂ logits (B, 25).
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 

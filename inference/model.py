@@ -23,12 +23,13 @@ Models, chosen by `TKSTGNConfig.model`:
     act      "Modified ACT": a transformer encoder over the M time steps of the flattened
              window and a decoder with P+1 learned queries (P action chunks + the steady
              flag), no graph; ACT's CVAE latent is left out, as at ACT's inference (z = 0)
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from itertools import pairwise
 from typing import Any, Literal, get_args
 
 import torch
@@ -129,7 +130,7 @@ class GraphStack(nn.Module):
         super().__init__()
         powers = torch.from_numpy(shift_powers(cfg.graph_order, cfg.self_loops))  # (K, N, N)
         dims = [f_in] + [cfg.graph_dim] * cfg.graph_layers
-        self.layers = nn.ModuleList(GraphConv(powers, a, b) for a, b in zip(dims, dims[1:]))
+        self.layers = nn.ModuleList(GraphConv(powers, a, b) for a, b in pairwise(dims))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for layer in self.layers:  # (B, M, N, F) -> (B, M, N, D)

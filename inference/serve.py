@@ -174,7 +174,7 @@ def make_targets(rigs: list[str], seqs: list[int], t_capture_ns: list[int], mode
     prob = 1.0 / (1.0 + np.exp(-steady_logit.astype(np.float64)))  # (B, 25)
     now = time.time_ns()
     return [Target(r, s, t, now, model_id, theta[i], force[i], float(prob[i].mean()))
-            for i, (r, s, t) in enumerate(zip(rigs, seqs, t_capture_ns))]
+            for i, (r, s, t) in enumerate(zip(rigs, seqs, t_capture_ns, strict=True))]
 
 
 @dataclass
@@ -194,7 +194,8 @@ def _pct(d: deque, q: float) -> float:
 def status_line(model_id: str, backend: str, device: str, bank: WindowBank, st: ServiceStats, rate: float) -> str:
     b = bank.stats
     return (f"infer [{model_id} {backend}/{device}] rigs={len(bank.rigs)} {rate:6.1f} targets/s "
-            f"batch~{_pct(st.batch, 50):.0f} P-Time p50 {_pct(st.ptime_ms, 50):.2f} ms p99 {_pct(st.ptime_ms, 99):.2f} ms "
+            f"batch~{_pct(st.batch, 50):.0f} "
+            f"P-Time p50 {_pct(st.ptime_ms, 50):.2f} ms p99 {_pct(st.ptime_ms, 99):.2f} ms "
             f"forward p50 {_pct(st.forward_ms, 50):.3f} ms  gaps={b.gaps} rejected={b.rejected}")
 
 

@@ -283,7 +283,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, default=t.batch_size, help="per process (default: %(default)s)")
     p.add_argument("--lr", type=float, default=t.lr, help="Adam learning rate (default: %(default)s)")
     p.add_argument("--patience", type=int, default=t.patience, help="early stopping (default: %(default)s)")
-    p.add_argument("--val-fraction", type=float, default=t.val_fraction, help="episodes held out (default: %(default)s)")
+    p.add_argument("--val-fraction", type=float, default=t.val_fraction,
+                   help="episodes held out (default: %(default)s)")
     p.add_argument("--steady-weight", type=float, default=t.steady_weight,
                    help="weight of the steady-flag loss (default: %(default)s)")
     p.add_argument("--force-weight", type=float, default=t.force_weight,

@@ -15,7 +15,7 @@ of the payload raises exactly one exception type, `DecodeError`, naming the
 key and the reason, chained to the error that found it (`__cause__`); only the
 errors a bad payload can cause are caught, so a bug in this module still
 surfaces as itself.
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 

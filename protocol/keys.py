@@ -10,7 +10,7 @@
     glh/<rig>/event                episode start/stop, labels, phase marks
     glh/<rig>/estop                operator emergency stop
     glh/<rig>/alive/<role>         liveliness tokens
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 

@@ -92,7 +92,7 @@ def check_field(msg: Any, f: dataclasses.Field) -> None:
     if kind == "array":
         a = v if type(v) is np.ndarray and v.dtype == np.float32 else np.asarray(v, dtype=np.float32)
         shape = m["shape"]
-        if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+        if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape, strict=True)):
             want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
             raise ValueError(f"{name}: shape {a.shape} does not match {want}")
         if a.size:

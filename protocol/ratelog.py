@@ -11,7 +11,7 @@ interval has passed ("dropped 1,234 malformed target(s) from glh/a/target in
 the last 1.0 s; latest: ..."), at the next drop of that pair or at `flush()`
 (call it from a status tick and at exit, so a burst's tail is reported too).
 The clock is injectable (`clock=`) so tests need no wall clock.
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 
@@ -59,7 +59,8 @@ class RateLimitedLog:
 
     @staticmethod
     def _summary(what: str, where: str, n: int, dt: float, detail: str) -> str:
-        return f"dropped {n:,} {what}(s) from {where} in the last {dt:.1f} s" + (f"; latest: {detail}" if detail else "")
+        latest = f"; latest: {detail}" if detail else ""
+        return f"dropped {n:,} {what}(s) from {where} in the last {dt:.1f} s{latest}"
 
     def flush(self) -> None:
         """Write the counts still folded (a burst's tail); entries idle for an interval are forgotten."""

@@ -18,6 +18,7 @@ left hand (display only).
 
 from __future__ import annotations
 
+from itertools import pairwise
 from typing import Literal
 
 import numpy as np
@@ -56,7 +57,7 @@ def _edges() -> tuple[tuple[int, int], ...]:
     for finger, nodes in FINGERS.items():
         if finger == "palm":
             continue
-        for a, b in zip(nodes, nodes[1:]):
+        for a, b in pairwise(nodes):
             add(a, b)
     for i, a in enumerate(PALM_NODES):
         for b in PALM_NODES[i + 1:]:

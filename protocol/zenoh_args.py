@@ -38,7 +38,8 @@ def add_zenoh_args(parser: argparse.ArgumentParser, router: bool = False) -> Non
     g.add_argument("--connect", action="append", metavar="ENDPOINT", default=None,
                    help=f"endpoint to connect to, repeatable (default: {'none' if router else DEFAULT_ENDPOINT})")
     g.add_argument("--listen", action="append", metavar="ENDPOINT", default=None,
-                   help=f"endpoint to listen on, repeatable (default: {DEFAULT_ENDPOINT if router else 'zenoh default'})")
+                   help="endpoint to listen on, repeatable "
+                        f"(default: {DEFAULT_ENDPOINT if router else 'zenoh default'})")
     g.add_argument("--zenoh-config", metavar="FILE", default=None, help="zenoh JSON5 config file, loaded first")
     g.add_argument("--no-multicast", action="store_true", help="disable multicast scouting (isolated tests, routers)")
 

@@ -127,6 +127,7 @@ _EVENT_HANDLERS = {"start": EpisodeTracker._start, "stop": EpisodeTracker._stop,
 def episodes_from_metadata(data: dict[str, str]) -> list[EpisodeInfo]:
     """Parse the `glh.episodes` metadata record; raise ValueError if it is not one."""
     if data.get("version") != INDEX_VERSION:
-        raise ValueError(f"episode index version {data.get('version')!r} not supported (this build reads {INDEX_VERSION})")
+        raise ValueError(f"episode index version {data.get('version')!r} not supported "
+                         f"(this build reads {INDEX_VERSION})")
     raw: list[dict[str, Any]] = json.loads(data["episodes"])
     return [EpisodeInfo(**e) for e in raw]

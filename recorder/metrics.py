@@ -21,7 +21,7 @@ Force metrics use S successful attempts per object (paper: 5, chosen at
 random; here the first S in recording order unless a seed is given); an
 object with fewer than S successes contributes what it has (the count is
 reported as `n_selected`).
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 
@@ -91,7 +91,8 @@ def per_object(attempts: Iterable[Attempt]) -> dict[str, list[Attempt]]:
     return out
 
 
-def select_successful(attempts: Sequence[Attempt], s: int = SELECTED, seed: int | None = None) -> dict[str, list[Attempt]]:
+def select_successful(attempts: Sequence[Attempt], s: int = SELECTED,
+                      seed: int | None = None) -> dict[str, list[Attempt]]:
     """Per object up to `s` successful attempts: the first ones, or a seeded random choice."""
     out = {}
     for obj, rs in per_object(attempts).items():

@@ -22,7 +22,7 @@ unfinished chunk and never hangs. A file that is not MCAP raises
   commands and hand states that descend from each sample (matched by
   `t_capture_ns`; NaN where none). `index` is the position in `episodes()`;
   with `rig`, it is that rig's episode number.
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 
@@ -141,7 +141,8 @@ class _File:
         """(topic, log_time_ns, publish_time_ns, payload) in file (= receive) order."""
         if self.complete:
             with open(self.path, "rb") as f:
-                for _s, ch, m in make_reader(f).iter_messages(starting_at=t0_ns, ending_before=t1_ns, log_time_order=False):
+                messages = make_reader(f).iter_messages(starting_at=t0_ns, ending_before=t1_ns, log_time_order=False)
+                for _s, ch, m in messages:
                     yield ch.topic, m.log_time, m.publish_time, m.data
             return
         channels: dict[int, str] = {}

@@ -30,7 +30,7 @@ The viewer (viewer/convert.py) adds, from the same messages:
     <rig>/hand3d/measured/{pads,bones}   3D hand by forward kinematics    glove/sample
     <rig>/hand3d/target/{pads,bones}     the model's next step, faded     target (+ the rig's bones)
     <entity>/<finger>                    the node series split per finger
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 

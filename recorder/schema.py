@@ -7,7 +7,7 @@ The MCAP channels carry the msgpack wire bytes as received (`message_encoding`
 message's `schema` string, e.g. "glh.GloveSample") describes the map. Binary
 fields (float32 arrays) are msgpack `bin`; their element type and shape are in
 `x-glh-dtype` / `x-glh-shape` (a null dimension is inferred from the length).
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 
@@ -30,7 +30,8 @@ FIELD_SCHEMAS: dict[str, Callable[[dict[str, Any]], dict[str, Any]]] = {
     "int": lambda m: {"type": "integer", **_num(m["lo"], m["hi"])},
     "float": lambda m: {"type": "number", **_num(m["lo"], m["hi"])},
     "bool": lambda m: {"type": "boolean"},
-    "text": lambda m: {"type": "string", "maxLength": m["max_len"], **({"enum": list(m["choices"])} if m["choices"] else {})},
+    "text": lambda m: {"type": "string", "maxLength": m["max_len"],
+                       **({"enum": list(m["choices"])} if m["choices"] else {})},
     "array": lambda m: {"type": "string", "contentMediaType": "application/octet-stream",
                         "description": "msgpack bin: little-endian float32, row-major",
                         "x-glh-dtype": "<f4", "x-glh-shape": list(m["shape"]), **_num(m["lo"], m["hi"])},

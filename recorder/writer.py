@@ -29,7 +29,7 @@ so after `kill -9` every message older than that is in a complete chunk that
 `glh record recover` keeps. At close the episode index (recorder/episodes.py)
 and the counters go into metadata records; session metadata and attachments
 are written first, so a recovered file still has them.
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 

@@ -33,7 +33,8 @@ def main(argv: list[str] | None = None) -> int:
                                 epilog="example:\n  glh bench view --minutes 10 --json view.json",
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--minutes", type=float, default=10.0, help="session length (default: %(default)s)")
-    p.add_argument("--verify", action="store_true", help="also run `rerun rrd verify` on the result (~2 min for 10 min)")
+    p.add_argument("--verify", action="store_true",
+                   help="also run `rerun rrd verify` on the result (~2 min for 10 min)")
     p.add_argument("--json", type=Path, metavar="FILE", help="write the figures as flat JSON")
     a = p.parse_args(argv)
     tag = f"{a.minutes:g}min"

@@ -15,7 +15,7 @@ actuator count or horizon that changes) form separate batches.
 A batch is a `SimpleNamespace` with the message type's field names, each
 with a leading N axis, so the `value` functions of `recorder.rrd.ROUTES`
 apply to it as they do to one message.
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 

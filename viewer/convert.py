@@ -140,7 +140,8 @@ class Converter:
                 idx = [NODE_INDEX[n] for n in FINGERS[finger]]
                 self._once(sub, rr.SeriesLines(names=list(FINGERS[finger]), colors=node_colors(FINGERS[finger], alpha),
                                                widths=[width] * len(idx)))
-                self._send(sub, times, rr.Scalars.columns(scalars=values[:, idx].ravel()).partition([len(idx)] * batch.n))
+                scalars = rr.Scalars.columns(scalars=values[:, idx].ravel()).partition([len(idx)] * batch.n)
+                self._send(sub, times, scalars)
             return
         self._once(entity, rr.SeriesLines(names=list(names), widths=[width] * len(names)))
         self._send(entity, times, rr.Scalars.columns(scalars=values.ravel()).partition([values.shape[1]] * batch.n))

@@ -15,7 +15,7 @@ so they stay at their layout positions in the hand frame.
 
 Everything is vectorised over a leading batch axis: (N, 25) in, (N, 25, 3)
 pads and one (N, L, 3) polyline per finger out, ready for `send_columns`.
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 

@@ -38,7 +38,7 @@ File format (TOML, read with tomllib, written by `save`):
 
 `load` validates every field and raises ConfigError naming the file and the
 field, e.g. "calib.toml: pads[7].coefficients: expected 2 numbers for model 'linear'".
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 
@@ -157,7 +157,7 @@ class Calibration:
             f"full_scale_counts = {_toml_num(self.full_scale_counts)}",
             f"notes = {_toml_str(self.notes)}",
         ]
-        for name, p in zip(NODE_NAMES, self.pads):
+        for name, p in zip(NODE_NAMES, self.pads, strict=True):
             lines += [
                 "",
                 "[[pads]]",
@@ -247,7 +247,8 @@ def from_dict(doc: dict[str, Any], where: str = "<calibration>") -> Calibration:
         r2 = p.get("r2")
         if r2 is not None and (not _is_number(r2) or not math.isfinite(r2)):
             raise err(f"{at}.r2", f"expected a finite number, got {r2!r}")
-        pads.append(PadCalibration(float(base), tuple(float(c) for c in coef), enabled, None if r2 is None else float(r2)))
+        pads.append(PadCalibration(float(base), tuple(float(c) for c in coef), enabled,
+                                   None if r2 is None else float(r2)))
     return Calibration(glove_id, created, model, pads, float(full_scale), notes)
 
 

@@ -13,7 +13,7 @@ length failure resumes scanning at the byte after the false sync, so one
 corrupted frame never swallows the next good one. `TactileReader` runs the
 parser on a serial port in a daemon thread, survives the port vanishing, and
 applies the glove's Calibration. `PadHealth` flags shorted and stuck pads.
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 

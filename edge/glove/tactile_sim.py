@@ -271,8 +271,8 @@ def main(argv: list[str] | None = None) -> int:
             while time.monotonic() < end:
                 if reader.wait(0.5):
                     last = reader.poll()[-1]
-                    print(f"seq {last.board_seq:5d}  raw[0] {int(last.raw_counts[0]):5d}  F[0] {last.force_n[0]:6.2f} N",
-                          end="\r")
+                    print(f"seq {last.board_seq:5d}  raw[0] {int(last.raw_counts[0]):5d}  "
+                          f"F[0] {last.force_n[0]:6.2f} N", end="\r")
             print()
             print(reader.stats)
     return 0

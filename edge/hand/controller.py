@@ -150,7 +150,8 @@ class Inbox:
             who = source or "?"
             self.unattributed[who] += 1
             self.dropped["unattributed"] += 1
-            if self.unattributed[who] in (1, 10) or self.unattributed[who] % 1000 == 0:  # a flood must not flood the log
+            # a flood must not flood the log
+            if self.unattributed[who] in (1, 10) or self.unattributed[who] % 1000 == 0:
                 log.warning("dropped %s: unattributed: publisher %s holds no %s token (%d so far)", key, who,
                             "inference", self.unattributed[who])
             if self.on_unattributed is not None:

@@ -161,7 +161,7 @@ class InspireDriver(HandDriver):
 
     def _slots_of(self, values: np.ndarray, fill: int) -> list[int]:
         out = [fill] * N_SLOTS
-        for s, v in zip(self.slots, values):
+        for s, v in zip(self.slots, values, strict=True):
             out[s] = int(v)
         return out
 
@@ -196,7 +196,7 @@ class InspireDriver(HandDriver):
         force_n = force[s] / FULL_SCALE * self.profile.force_max_n
         state = DriverState(self.now_ns(), angle[s].astype(np.float64), force_n.astype(np.float64),
                             tuple(int(status[i]) for i in s), tuple(int(errors[i]) for i in s))
-        for a, e in zip(self.profile.actuators, state.error):
+        for a, e in zip(self.profile.actuators, state.error, strict=True):
             if e:
                 log.warning("inspire: %s: %s", a.name, describe_error(e))
         return state

@@ -13,7 +13,7 @@ there: closing past it is stopped and the finger's FORCE_ACT rises with
 being right: "silent", "garbage", "bad_checksum" (tests of retries).
 `SimInspirePort` is the pyserial face: write() feeds the hand, read(n) returns
 what it answered (at once; an empty read stands for a timeout).
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 

@@ -65,5 +65,5 @@ def demo() -> None:
     h = np.zeros(NUM_NODES)
     c = hybrid_increment(p.gamma_theta, p.gamma_h, theta_hat, theta, h + 0.5, h)
     sp = apply_increment(p.open_position, c, p.max_step, p.lo, p.hi)
-    for name, ci, si in zip(p.actuator_names, c, sp):
+    for name, ci, si in zip(p.actuator_names, c, sp, strict=True):
         print(f"{name:<16} c = {ci:+8.2f}  set-point -> {si:7.1f}")

@@ -327,7 +327,7 @@ def load_profile(name_or_path: str | Path, _seen: tuple[Path, ...] = ()) -> Hand
     cols = [NODE_INDEX[n] for n in NODE_NAMES if FINGER_OF[n] in blocked]
     gt[:, cols] = gh[:, cols] = 0.0
     if kind == "full":
-        for (i, a), row_t, row_h in zip(enumerate(actuators), gt, gh):
+        for i, (row_t, row_h) in enumerate(zip(gt, gh, strict=True)):
             if np.count_nonzero(row_t) > 1 or np.count_nonzero(row_h) > 1:
                 raise r.fail(f"actuator[{i}]", "gamma_theta",
                              "a fully actuated profile has diagonal Γ: one node per actuator")

@@ -148,7 +148,7 @@ class RuiyanDriver(HandDriver):
         full_ma = float(self.config.options.get("current_full_scale_ma", 1500))
         cur = np.rint(fl / self.profile.force_max_n * full_ma).astype(int)
         pos = np.rint(sp).clip(0, POSITION_MAX).astype(int)
-        self._exchange({m: position_frame(int(p), speed, int(c)) for m, p, c in zip(self.ids, pos, cur)})
+        self._exchange({m: position_frame(int(p), speed, int(c)) for m, p, c in zip(self.ids, pos, cur, strict=True)})
 
     def read(self) -> DriverState:
         if any(m not in self.replies for m in self.ids):

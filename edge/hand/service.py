@@ -148,7 +148,8 @@ def _status(cfg: HandConfig, inbox: Inbox, driver: HandDriver, st: LoopStats, qu
     while not quiet.wait(cfg.status_every_s):
         lat = np.array(st.latency_ms[-100:])
         print(f"hand {cfg.controller.rig} [{driver.name}] t={time.monotonic() - t0:5.1f}s "
-              f"commands={st.commands} rx={dict(inbox.received)} dropped={dict(inbox.dropped)} safe={driver.in_safe_state}"
+              f"commands={st.commands} rx={dict(inbox.received)} dropped={dict(inbox.dropped)} "
+              f"safe={driver.in_safe_state}"
               + (f" latency p50={np.median(lat):.2f} ms" if lat.size else ""), file=sys.stderr, flush=True)
 
 

@@ -60,7 +60,7 @@ class Ti5Driver(HandDriver):
         if not self.config.port:
             raise DriverError("ti5: no --port given (a serial device, e.g. /dev/ttyUSB1, or sim://ti5)")
         self.port = open_serial(self.config.port, self.config.baudrate, self.config.timeout_s)
-        for s, a in zip(self.slots, self.profile.actuators):
+        for s, a in zip(self.slots, self.profile.actuators, strict=True):
             self.angles[s] = int(round(a.open_position))
 
     def close(self) -> None:
@@ -70,7 +70,7 @@ class Ti5Driver(HandDriver):
 
     def send(self, setpoint: np.ndarray, force_limit_n: np.ndarray) -> None:
         sp, _ = self.checked(setpoint, force_limit_n)
-        for s, v in zip(self.slots, np.rint(sp).clip(0, 255)):
+        for s, v in zip(self.slots, np.rint(sp).clip(0, 255), strict=True):
             self.angles[s] = int(v)
         frame = batch_frame(self.angles)
         last: Exception | None = None

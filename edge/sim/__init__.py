@@ -1,1 +1,2 @@
-"""The MuJoCo test bench: simulated hands, glove and objects, the scripted demonstrator and `glh sim` (edge/sim/README.md)."""
+"""The MuJoCo test bench: simulated hands, glove and objects, the scripted demonstrator and `glh sim`
+(edge/sim/README.md)."""

@@ -62,7 +62,7 @@ class SimActuator:
     def range_rad(self) -> tuple[float, float]:
         lo, hi = JOINT_RANGE[self.joints[0]]
         # a coupled lead may only go as far as every follower allows
-        for j, r in zip(self.joints[1:], self.ratios[1:]):
+        for j, r in zip(self.joints[1:], self.ratios[1:], strict=True):
             hi = min(hi, JOINT_RANGE[j][1] / r) if r > 0 else hi
         return lo, hi
 

@@ -43,7 +43,8 @@ SUB_HELP = {
     "demos": _sub("Record scripted demonstrations of the objects, one MCAP per demonstrator in --out\n"
                   "(the recorder's format: train on it with `glh train --data OUT`).",
                   "glh sim demos --objects seen --grasps 30 --out demos/",
-                  "glh sim demos --objects bottleS,jar --grasps 5 --demonstrators hand-15.5cm-left --randomize --out d/"),
+                  "glh sim demos --objects bottleS,jar --grasps 5 --demonstrators hand-15.5cm-left --randomize "
+                  "--out d/"),
     "hold": _sub("Print how often the scripted demonstrator holds each object through the lift (no files).",
                  "glh sim hold --objects seen --grasps 20",
                  "glh sim hold --objects all --grasps 10 --json hold.json"),
@@ -51,7 +52,8 @@ SUB_HELP = {
                   "in real time or --lockstep (edge/sim/README.md).",
                   "glh sim world --rig demo --profile sim --objects seen --lockstep",
                   "glh hand --rig demo --profile sim --driver sim --port zenoh://   # the hand that closes the loop"),
-    "scene": _sub("Print the generated MJCF of one object with a glove-wearing or robotic hand (open it in MuJoCo's viewer).",
+    "scene": _sub("Print the generated MJCF of one object with a glove-wearing or robotic hand\n"
+                  "(open it in MuJoCo's viewer).",
                   "glh sim scene --object bottleS --skeleton hand-15.5cm-left --profile inspire-right > scene.xml"),
 }
 
@@ -59,7 +61,8 @@ SUB_HELP = {
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="glh sim", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                epilog="examples:\n" + "\n".join(l for l in __doc__.splitlines() if l.startswith("    ")))
+                                epilog="examples:\n" + "\n".join(line for line in __doc__.splitlines()
+                                                                  if line.startswith("    ")))
     sub = p.add_subparsers(dest="cmd", required=True)
     for name, helptext in (("demos", "record demonstrations through the recorder's writer"),
                            ("hold", "hold rate of the scripted demonstrator per object")):

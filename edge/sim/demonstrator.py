@@ -117,9 +117,10 @@ def hand_pregrasp_posture(world: SimWorld, profile) -> np.ndarray:
     act = world.actuation
     lead = np.array([q[HAND_JOINTS.index(a.joints[0])] for a in act.actuators])
     sp = act.rad_to_setpoint(lead, fill=profile.open_position)
-    rad = act.setpoint_to_rad(np.clip(sp, profile.lo, profile.hi))  # (A,) lead-joint radians the hand can be commanded to
-    for a, r in zip(act.actuators, rad):
-        for j, ratio in zip(a.joints, a.ratios):
+    # (A,) lead-joint radians the hand can be commanded to
+    rad = act.setpoint_to_rad(np.clip(sp, profile.lo, profile.hi))
+    for a, r in zip(act.actuators, rad, strict=True):
+        for j, ratio in zip(a.joints, a.ratios, strict=True):
             q[HAND_JOINTS.index(j)] = r * ratio
     return q
 

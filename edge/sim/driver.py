@@ -17,7 +17,7 @@ straight off the wire (the hand-controller publishes every command it sends),
 so `send` only records the set-point and `read` returns it with no force
 measured (status STATUS_UNMEASURED): the controller then uses the glove's pad
 forces, which the world publishes in its GloveSamples.
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 

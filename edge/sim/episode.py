@@ -11,7 +11,7 @@ Times are `t0_ns` + simulated time, so the same spec gives the same bytes.
 Success: the object rose at least 70 % of the lift and ended within 3 cm of
 where it sat in the hand when the lift began (drop detection). A physics
 blow-up ends the episode as failed with `error` set and no messages kept.
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 

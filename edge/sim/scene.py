@@ -213,7 +213,7 @@ def build_mjcf(skeleton: str | Skeleton, object_name: str, profile: str | Actuat
         lo, hi = a.range_rad
         actuators.append(f'<position name="act:{a.name}" joint="{a.joints[0]}" kp="{a.kp:.6g}" '
                          f'ctrlrange="{lo:.6g} {hi:.6g}" forcerange="{-a.torque_max:.6g} {a.torque_max:.6g}"/>')
-        for j, ratio in zip(a.joints[1:], a.ratios[1:]):
+        for j, ratio in zip(a.joints[1:], a.ratios[1:], strict=True):
             equalities.append(f'<joint joint1="{j}" joint2="{a.joints[0]}" polycoef="0 {ratio:.6g} 0 0 0" '
                               'solref="0.005 1"/>')
     driven = {j for a in act.actuators for j in a.joints}

@@ -11,7 +11,7 @@ bone length r, joint angle θ, angular velocity θ̇ and pad force h, and the
 pad-valid mask (3 pads turned off when asked). A NaN or exploding state raises
 `SimulationError` naming the object and the time; callers mark the episode
 failed instead of recording it.
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 
@@ -40,9 +40,9 @@ TOPDOWN_CENTER_LARGE = (0.04, 0.045, 0.055)  # objects of 76 mm and more (pitaya
 TOPDOWN_CENTER_BALL = (0.045, 0.055, 0.04)
 RETRACT_M = 0.06  # how far back the hand waits before the approach
 LIFT_M = 0.10  # the lift of paper §IV ("to a specified height")
-PAD_FORCE_CLIP_N = 25.0
+PAD_FORCE_CLIP_N = 25.0  # the glove's pads saturate (~20 N, paper §III-A); the wire allows 30
 _BAD_WARNINGS = [int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL),
-                 int(mujoco.mjtWarning.mjWARN_BADQACC)]  # the glove's pads saturate (~20 N, paper §III-A); the wire allows 30
+                 int(mujoco.mjtWarning.mjWARN_BADQACC)]
 
 
 @dataclass(frozen=True)

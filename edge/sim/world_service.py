@@ -135,7 +135,8 @@ POLICY_FROM_S = 1.8
 
 def _arm(t: float) -> tuple[float, float]:
     """(retract_m, lift_m) of the scripted arm at episode time t (s)."""
-    return RETRACT_M * (1.0 - minimum_jerk((t - 1.0) / 0.8)), LIFT_M * minimum_jerk((t - LIFT_START_S) / LIFT_DURATION_S)
+    return (RETRACT_M * (1.0 - minimum_jerk((t - 1.0) / 0.8)),
+            LIFT_M * minimum_jerk((t - LIFT_START_S) / LIFT_DURATION_S))
 
 
 def run(cfg: WorldConfig, zargs: argparse.Namespace, stop: threading.Event | None = None) -> WorldStats:

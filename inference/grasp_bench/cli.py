@@ -185,7 +185,9 @@ def main(argv: list[str] | None = None) -> int:
     attempts = {lab: M.attempts_from_recording(f) for lab, f in files.items()}
     rows = {lab: M.summarize(a, args.select, seed=args.seed) for lab, a in attempts.items()}
     wall = time.perf_counter() - t_start
-    notes = list(plan.notes) + ([f"{errors} attempt(s) ended in a simulation error (counted as failed)"] if errors else [])
+    notes = list(plan.notes)
+    if errors:
+        notes.append(f"{errors} attempt(s) ended in a simulation error (counted as failed)")
     notes.append(f"hand: {', '.join(sorted({c.hand for c in plan.cells if c.approach != 'human'}) or ['-'])}; "
                  f"human = the scripted demonstrator on its own hand; {len(todo)} attempts in {run_s:.0f} s "
                  f"on {args.jobs} worker(s)")

@@ -1,9 +1,9 @@
 """The paper's experiments as presets, and the training they need (demonstrations of seen objects only).
 
-    table3          human, tk-stgn, act, admittance (+ the ablations' tk-gcn) on all 20 objects   (paper Table 3)
-    table4          the ablations tk-stgn, tk-gcn, t-gcn, k-gcn on all 20 objects                  (paper Table 4)
-    robustness      tk-stgn vs act, the five settings, 5 seen + 5 unseen objects                   (paper robustness table)
-    hands           tk-stgn vs act on the six robotic hand profiles, 5 + 5 objects                 (paper Table 5)
+    table3          human, tk-stgn, act, admittance (+ the ablations' tk-gcn), all 20 objects (paper Table 3)
+    table4          the ablations tk-stgn, tk-gcn, t-gcn, k-gcn on all 20 objects           (paper Table 4)
+    robustness      tk-stgn vs act, the five settings, 5 seen + 5 unseen objects            (paper robustness)
+    hands           tk-stgn vs act on the six robotic hand profiles, 5 + 5 objects          (paper Table 5)
     dataset-growth  tk-stgn trained on the first 1..5 seen objects, tested on the paper's 10 objects
 
 Training: `glh sim demos`-style scripted demonstrations (edge.sim.demos:
@@ -113,8 +113,8 @@ class TrainSpec:
     The recipe is the shipped checkpoint's (inference/README.md): 30 demonstrations per demonstrator and
     object, each from its `closing` phase on (the robot starts in the pre-grasp posture, so the still
     approach is left out), the force term weighted 3x as an absolute error (l1), Adam at 3e-4, and half
-    the windows perturbed as a closed loop perturbs them (inference.train.perturb_inputs). Every learned model gets the same recipe, so the tables compare
-    architectures."""
+    the windows perturbed as a closed loop perturbs them (inference.train.perturb_inputs). Every learned
+    model gets the same recipe, so the tables compare architectures."""
 
     grasps: int = 30  # demonstrations per (demonstrator, object): 300 for the 5 seen objects, as shipped
     epochs: int = 10

@@ -20,7 +20,8 @@ from protocol.topology import NODE_NAMES
 from recorder import metrics as M
 
 COLUMNS = (("sr_pct", "SR", "{:.2f} %"), ("fem_at", "FEM-AT", ""), ("fem_ke_n", "FEM-KE", "{:.2f} N"),
-           ("fem_mae_n", "FEM-MAE", "{:.2f} N"), ("s_time_s", "S-Time", "{:.2f} s"), ("p_time_ms", "P-Time", "{:.2f} ms"))
+           ("fem_mae_n", "FEM-MAE", "{:.2f} N"), ("s_time_s", "S-Time", "{:.2f} s"),
+           ("p_time_ms", "P-Time", "{:.2f} ms"))
 
 
 def _fmt(v: float, f: str) -> str:
@@ -41,8 +42,8 @@ def text_table(rows: dict[str, dict[str, float]]) -> str:
     head = ["approach"] + [c[1] for c in COLUMNS] + ["n (sel)"]
     body = [[r] + row_cells(s) + [f"{int(s['attempts'])} ({int(s['n_selected'])})"] for r, s in rows.items()]
     widths = [max(len(x[i]) for x in [head] + body) for i in range(len(head))]
-    lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths))]
-    lines += ["  ".join(c.ljust(w) for c, w in zip(b, widths)) for b in body]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths, strict=True))]
+    lines += ["  ".join(c.ljust(w) for c, w in zip(b, widths, strict=True)) for b in body]
     return "\n".join(lines)
 
 

@@ -18,7 +18,7 @@ Command.t_command_ns - t_capture_ns, so it is read back from the recording.
 
 Each attempt is seeded by (seed, object, attempt): every approach meets the
 same placements, angles, postures and invalid pads.
-"""
+"""  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 
@@ -279,7 +279,8 @@ def _init_worker() -> None:
     torch.set_num_threads(1)
 
 
-def run_all(todo: Sequence[AttemptSpec], jobs: int, progress: bool = True, desc: str = "grasp") -> Iterator[AttemptResult]:
+def run_all(todo: Sequence[AttemptSpec], jobs: int, progress: bool = True,
+            desc: str = "grasp") -> Iterator[AttemptResult]:
     """Results in spec order; `jobs` > 1 runs worker processes (spawned: torch and MuJoCo start clean)."""
     from tqdm import tqdm
 

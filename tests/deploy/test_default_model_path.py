@@ -18,7 +18,8 @@ def test_demos_then_train_rebuild_a_servable_model(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     ck = tmp_path / "tk-stgn.pt"
     r = glh("train", "--data", str(demos), "--model", "tk-stgn", "--from-phase", "closing", "--force-weight", "3",
-            "--force-loss", "l1", "--augment", "1", "--lr", "3e-4", "--epochs", "1", "--threads", "1", "--no-progress", "--val-fraction", "0.5", "--out", str(ck))
+            "--force-loss", "l1", "--augment", "1", "--lr", "3e-4", "--epochs", "1", "--threads", "1",
+            "--no-progress", "--val-fraction", "0.5", "--out", str(ck))
     assert r.returncode == 0, r.stderr[-2000:]
     model, meta = load_model(ck)
     assert meta["model_id"].startswith("tk-stgn-")

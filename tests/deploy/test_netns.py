@@ -16,6 +16,7 @@ import subprocess
 import sys
 import time
 import uuid
+from itertools import pairwise
 from pathlib import Path
 
 import pytest
@@ -200,7 +201,8 @@ def test_hosts_tls_acl_failover_watchdog_recorder(tmp_path, checkpoint):
             nocert = {"mode": "client", "connect": {"endpoints": [f"tls/{net.router_ip('intruder')}:{port}"]},
                       "transport": {"link": {"tls": {"root_ca_certificate": str(certs / "ca.pem")}}}}
             res = {}
-            for name, conf in (("nocert", write(nocert, L / "nocert.json5")), ("wrongrole", cfg("recorder", "intruder"))):
+            intruders = (("nocert", write(nocert, L / "nocert.json5")), ("wrongrole", cfg("recorder", "intruder")))
+            for name, conf in intruders:
                 p = net.run("intruder", ["tests/deploy/netns_observer.py", "intrude", str(conf), rig, "50",
                                          str(L / f"{name}.json")], L / f"{name}.log")
                 p.wait(30)
@@ -232,12 +234,12 @@ def test_hosts_tls_acl_failover_watchdog_recorder(tmp_path, checkpoint):
             cmds = [r for r in commands(since=t_kill - 2.0) if r["t"] <= t_kill + 1.0]
             assert not [c for c in cmds if c["safe"]], "the hand went safe during the failover"
             ts = [c["t"] for c in cmds]
-            gaps = [b - a for a, b in zip(ts, ts[1:])]
-            gap_at_kill = max(b - a for a, b in zip(ts, ts[1:]) if b >= t_kill)
+            gaps = [b - a for a, b in pairwise(ts)]
+            gap_at_kill = max(b - a for a, b in pairwise(ts) if b >= t_kill)
             switch_s = gap_at_kill - PERIOD
             import numpy as np
 
-            steps = [float(np.max(np.abs(np.subtract(b["sp"], a["sp"])))) for a, b in zip(cmds, cmds[1:])]
+            steps = [float(np.max(np.abs(np.subtract(b["sp"], a["sp"])))) for a, b in pairwise(cmds)]
             i_kill = next(i for i, c in enumerate(cmds) if c["t"] >= t_kill)
             jump = max(steps[max(i_kill - 1, 0):i_kill + 3])
             # the set-point moves with the demonstrator's hand, faster in some phases than in others:
@@ -433,7 +435,8 @@ def test_lossy_udp_wearable_tcp_cuts_usrpwd_two_publishers(tmp_path, checkpoint)
         missing = lambda key, src: sum(int(g["missing"]) for g in gaps  # noqa: E731
                                        if g["key"].endswith(key) and g.get("source") == src)
         print(f"recorder: {len(gaps)} gap events; glove over UDP missing {missing('/glove/sample', udp_src)}, over "
-              f"TCP {missing('/glove/sample', tcp_src)}; target gaps {[g for g in gaps if g['key'].endswith('/target')]}")
+              f"TCP {missing('/glove/sample', tcp_src)}; "
+              f"target gaps {[g for g in gaps if g['key'].endswith('/target')]}")
         assert missing("/glove/sample", udp_src) >= lost  # the whole UDP phase, the observer's window within it
         assert missing("/glove/sample", tcp_src) >= 5  # the 1 s outage (15 Hz) at least, partly
         assert not [g for g in gaps + back if g["key"].endswith("/target")], \

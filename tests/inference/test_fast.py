@@ -21,6 +21,6 @@ def test_onnx_matches_torch(name):
     for b in (1, 7, 130):  # batch axis is dynamic; 130 takes the hybrid's torch branch
         x = np.random.default_rng(b).random((b, 4, 25, 4), dtype=np.float32) * 2
         for got in (fast(x), hybrid(x)):
-            for r, g in zip(ref(x), got):
+            for r, g in zip(ref(x), got, strict=True):
                 assert g.shape == r.shape
                 np.testing.assert_allclose(g, r, rtol=1e-4, atol=1e-4)

@@ -118,7 +118,8 @@ def test_sigterm_stops_the_workers_and_finalises_the_recordings(tmp_path, checkp
         time.sleep(0.2)
 
     def workers(pids=None) -> list[str]:  # the pool's processes (spawn_main), not the resource tracker
-        ps = subprocess.run(["ps", "-ww", "-eo", "pid=,ppid=,args="], capture_output=True, text=True).stdout.splitlines()
+        ps = subprocess.run(["ps", "-ww", "-eo", "pid=,ppid=,args="], capture_output=True,
+                            text=True).stdout.splitlines()
         rows = [ln.split(None, 2) for ln in ps]
         return [r[0] for r in rows if len(r) == 3 and "spawn_main" in r[2]
                 and (r[1] == str(p.pid) if pids is None else r[0] in pids)]

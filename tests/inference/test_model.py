@@ -20,11 +20,11 @@ def test_modalities_are_really_left_out():
     y = x.clone()
     y[..., 1] += 0.3  # change θ only
     t = build_model(TKSTGNConfig(model="t-gcn")).eval()
-    assert all(torch.equal(a, b) for a, b in zip(t(x), t(y)))  # T-GCN never sees kinematics
+    assert all(torch.equal(a, b) for a, b in zip(t(x), t(y), strict=True))  # T-GCN never sees kinematics
     z = x.clone()
     z[..., 3] += 2.0  # change h only
     k = build_model(TKSTGNConfig(model="k-gcn")).eval()
-    assert all(torch.equal(a, b) for a, b in zip(k(x), k(z)))
+    assert all(torch.equal(a, b) for a, b in zip(k(x), k(z), strict=True))
     full = build_model(TKSTGNConfig(model="tk-stgn")).eval()
     assert not torch.equal(full(x)[0], full(y)[0])
 

@@ -39,7 +39,7 @@ def test_checkpoint_round_trip_and_bad_checkpoints(tmp_path, episodes):
     from inference.checkpoint import model_from_checkpoint
 
     again = model_from_checkpoint(res.checkpoint)
-    assert all(torch.equal(p, q) for p, q in zip(model(x), again(x)))
+    assert all(torch.equal(p, q) for p, q in zip(model(x), again(x), strict=True))
 
     bad = dict(ck, model_version=999)
     save_checkpoint(bad, tmp_path / "old.pt")

@@ -51,7 +51,7 @@ def test_round_trip_every_message_type(tmp_path: Path) -> None:
     rec = Recording(path)
     got = [(k, m) for k, _t, m in rec.messages()]
     assert [k for k, _ in got] == [k for k, _ in sent]
-    for (k, p), (_k, m) in zip(sent, got):
+    for (k, p), (_k, m) in zip(sent, got, strict=True):
         assert m == codec.decode(p, k)
     assert {type(m) for _k, m in got} == set(MESSAGE_TYPES)
     assert rec.metadata["hand_profile"] == "inspire-left"
@@ -62,7 +62,8 @@ def test_episodes_index_and_arrays(tmp_path: Path) -> None:
     _write_session(path, episodes=2, samples=5)
     rec = Recording(path)
     eps = rec.episodes()
-    assert [(e.number, e.labels["object"], e.labels["success"]) for e in eps] == [(0, "obj0", "true"), (1, "obj1", "true")]
+    assert [(e.number, e.labels["object"], e.labels["success"]) for e in eps] == [(0, "obj0", "true"),
+                                                                                  (1, "obj1", "true")]
     assert eps[0].counts["glh/r1/glove/sample"] == 5
     a = rec.load_episode(1)
     assert a.glove.shape == (5, 25, 4) and a.glove.dtype == np.float32

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import struct
+from itertools import pairwise
 
 import numpy as np
 import pytest
@@ -365,7 +366,7 @@ def test_tcp_chunking_anywhere_yields_the_same_frames_and_counts(cuts: list[int]
     p = BvhStreamParser()
     frames = []
     bounds = [0, *sorted(cuts), len(STREAM)]
-    for a, b in zip(bounds, bounds[1:]):
+    for a, b in pairwise(bounds):
         frames += p.feed(STREAM[a:b])
     assert _summary(frames) == expected
     assert (p.stats.frames_ok, p.stats.frames_bad, p.stats.bytes_skipped) == \

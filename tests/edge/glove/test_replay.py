@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from itertools import pairwise
 from pathlib import Path
 
 import pytest
@@ -56,7 +57,7 @@ def test_episode_across_rotated_parts_replays_whole(recording: Path) -> None:
     assert len(samples) == 150 and all(m.rig == "again" for m in msgs)
     kinds = [m.kind for m in msgs if isinstance(m, Event)]
     assert kinds[0] == "start" and kinds[-1] == "stop"
-    gaps = {b.t_capture_ns - a.t_capture_ns for a, b in zip(samples, samples[1:])}
+    gaps = {b.t_capture_ns - a.t_capture_ns for a, b in pairwise(samples)}
     assert gaps == {PERIOD_NS}  # original spacing at speed 1
     original = rec.load_episode(0)
     assert (samples[5].force_n == original.glove[5, :, 3]).all()
@@ -67,7 +68,7 @@ def test_speed_compresses_time_and_whole_recording_mode(recording: Path) -> None
                              realtime=False))
     samples = [m for m in msgs if isinstance(m, GloveSample)]
     assert len(samples) == int(12.5 * 15)
-    assert {b.t_capture_ns - a.t_capture_ns for a, b in zip(samples, samples[1:])} <= {PERIOD_NS // 4,
+    assert {b.t_capture_ns - a.t_capture_ns for a, b in pairwise(samples)} <= {PERIOD_NS // 4,
                                                                                        PERIOD_NS // 4 + 1}
 
 

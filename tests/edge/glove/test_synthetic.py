@@ -29,7 +29,7 @@ def test_deterministic_per_seed():
     a, b, c = run(60, seed=3), run(60, seed=3), run(60, seed=4)
     assert [codec.encode(m) for m in a] == [codec.encode(m) for m in b]
     assert any(not np.array_equal(x.force_n, y.force_n) or not np.array_equal(x.angle_rad, y.angle_rad)
-               for x, y in zip(samples(a), samples(c)))
+               for x, y in zip(samples(a), samples(c), strict=True))
 
 
 def test_episode_goes_through_the_phases_with_events():

@@ -16,6 +16,6 @@ def _run(prepare: bool, n: int = 180):  # 12 s: crosses into the second episode
 def test_prepared_ticks_give_the_same_messages():
     plain, prepared = _run(False), _run(True)
     assert [len(m) for m in plain] == [len(m) for m in prepared] and sum(map(len, plain)) > 180 * 10
-    for a, b in zip(plain, prepared):
+    for a, b in zip(plain, prepared, strict=True):
         assert [type(m) for m in a] == [type(m) for m in b]
-        assert all(x == y for x, y in zip(a, b)), "a prepared tick differs"
+        assert all(x == y for x, y in zip(a, b, strict=True)), "a prepared tick differs"

@@ -51,7 +51,8 @@ def frames(board_id: int, seqs: range | list[int], base: int = 1000) -> list[byt
 
 def sim_calibration(board: SimulatedTactileBoard, glove_id: int) -> Calibration:
     """The exact linear calibration of the simulated board's pad model."""
-    pads = [PadCalibration(65535 * float(g0), (1.0 / float(k), 0.0)) for g0, k in zip(board.g0, board.sensitivity)]
+    pads = [PadCalibration(65535 * float(g0), (1.0 / float(k), 0.0))
+            for g0, k in zip(board.g0, board.sensitivity, strict=True)]
     return Calibration(glove_id, "2025-01-01T00:00:00+00:00", "linear", pads)
 
 
@@ -153,7 +154,7 @@ def test_every_split_point_gives_the_same_frames() -> None:
 )
 def test_arbitrary_chunking_gives_the_same_frames(seqs: list[int], junk: list[bytes], cuts: list[int]) -> None:
     good = frames(77, seqs)
-    stream = b"".join(j + f for j, f in zip(junk, good)) + junk[-1]
+    stream = b"".join(j + f for j, f in zip(junk, good, strict=False)) + junk[-1]
     whole = TactileStreamParser()
     expected = [(f.seq, f.raw_counts.tolist()) for f in whole.feed(stream)]
     assert [s for s, _ in expected] == seqs  # junk never hides a good frame

@@ -18,6 +18,7 @@ from edge.sim.world import Randomization, SimulationError, SimWorld
 from protocol import codec
 from protocol.errors import ConfigError
 from protocol.objects import OBJECTS
+from protocol.topology import NODE_NAMES
 
 
 @pytest.mark.parametrize("profile", ["human", "sim", "inspire-right", "ti5-right-no-pinky"])
@@ -72,7 +73,7 @@ def test_impossible_skeleton_is_refused(tmp_path):
     bones = sk.bone_length_m.copy()
     bones[3] = 0.2  # a 20 cm distal phalanx
     text = "\n".join(['id = "giant"', 'side = "right"', "hand_length_m = 0.185", "[bone_length_m]"] +
-                     [f"{n} = {v}" for n, v in zip(__import__("protocol.topology").topology.NODE_NAMES, bones)])
+                     [f"{n} = {v}" for n, v in zip(NODE_NAMES, bones, strict=True)])
     (tmp_path / "giant.toml").write_text(text)
     with pytest.raises(ConfigError, match="Index3"):
         check_skeleton(load_skeleton(tmp_path / "giant.toml"))

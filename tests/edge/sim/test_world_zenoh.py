@@ -1,4 +1,5 @@
-"""`glh sim world` over Zenoh on loopback: world + `glh hand --driver sim --port zenoh://` close the loop in lock-step."""
+"""`glh sim world` over Zenoh on loopback: world + `glh hand --driver sim --port zenoh://` close the loop
+in lock-step."""
 
 from __future__ import annotations
 
