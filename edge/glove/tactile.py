@@ -17,6 +17,7 @@ applies the glove's Calibration. `PadHealth` flags shorted and stuck pads.
 
 from __future__ import annotations
 
+import binascii
 import collections
 import dataclasses
 import logging
@@ -46,25 +47,12 @@ RAIL_COUNTS = 65500
 
 # ---- CRC and encoding ----------------------------------------------------------------
 
-def _crc_table() -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
-        table.append(crc & 0xFFFF)
-    return tuple(table)
-
-
-_CRC_TABLE = _crc_table()
-
-
 def crc16_ccitt(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
-    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, xorout 0 (check 0x29B1)."""
-    t = _CRC_TABLE
-    for b in bytes(data):
-        crc = ((crc << 8) & 0xFFFF) ^ t[(crc >> 8) ^ b]
-    return crc
+    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, xorout 0 (check 0x29B1).
+
+    The standard library's `binascii.crc_hqx` is this CRC given the 0xFFFF start value (C speed).
+    """
+    return binascii.crc_hqx(data, crc)
 
 
 def encode_frame(board_id: int, seq: int, counts: Iterable[int]) -> bytes:

@@ -63,9 +63,23 @@ def test_crc_check_value() -> None:
     assert crc16_ccitt(b"") == 0xFFFF
 
 
+def bitwise_crc16_ccitt_false(data: bytes) -> int:
+    """The CRC from its definition (poly 0x1021, init 0xFFFF, MSB first, no xorout), one bit at a time."""
+    crc = 0xFFFF
+    for byte in data:
+        crc ^= byte << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
+            crc &= 0xFFFF
+    return crc
+
+
 @given(st.binary(max_size=200))
-def test_crc_matches_reference(data: bytes) -> None:
-    assert crc16_ccitt(data) == binascii.crc_hqx(data, 0xFFFF)
+def test_crc_matches_definition(data: bytes) -> None:
+    assert crc16_ccitt(data) == bitwise_crc16_ccitt_false(data)
+    if data:  # a running CRC continues across chunks, as the parser feeds it
+        cut = len(data) // 2
+        assert crc16_ccitt(data[cut:], crc16_ccitt(data[:cut])) == crc16_ccitt(data)
 
 
 def test_worked_frame_matches_table_and_doc() -> None:
