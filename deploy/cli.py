@@ -23,7 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("edge.glove.calibrate:main", "per-pad tactile calibration from standard weights"),
     "hand": ("edge.hand.cli:main",
              "the hand-controller: hybrid mapping, profiles, drivers, safety; `glh hand profiles`, `check`"),
-    "record": ("recorder.cli:main", "record every glh/** key to MCAP + Rerun; `glh record recover FILE`"),
+    "record": ("recorder.cli:main", "record every glh/** key to MCAP + Rerun; `glh record info|recover FILE`"),
     "train": ("inference.train:main", "train TK-STGN or a comparison model from recordings"),
     "eval": ("inference.evaluate:main", "compare checkpoints on held-out episodes against repeat-last"),
     "infer": ("inference.serve:main", "the inference service: glove samples in, targets out (CUDA if present)"),

@@ -4,6 +4,7 @@
     glh record --out recordings/ --rig demo --duration 60 --hand-profile inspire-left --skeleton hand-15.5cm-left
     glh record --out archive/ --no-rrd --rotate-mb 512          # archive-only host, 512 MB parts
     glh record recover recordings/demo-20250101-120000-000.mcap  # after kill -9 / power loss
+    glh record info recordings/                                 # keys, rates, gaps, episodes (--json)
 
 The file format (channels, schemas, metadata, episode index, recorder
 events) is documented in recorder/FORMAT.md; read recordings with
@@ -117,6 +118,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] == "recover":
         return recover_main(argv[1:])
+    if argv and argv[0] == "info":
+        from recorder.info import main as info_main
+
+        return info_main(argv[1:])
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(name)s: %(message)s")
     from recorder.service import RecordConfig, run
