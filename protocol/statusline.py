@@ -1,6 +1,6 @@
 """The live status line of every glh service: redrawn in place on a terminal, rare in logs, never `nan`.
 
-    python -c "from protocol.statusline import StatusLine, num; s = StatusLine(); s.show(f'demo p50 {num(float(\"nan\"), \".2f\")} ms'); s.end()"
+    python -c "from protocol.statusline import StatusLine, num; s = StatusLine(); s.show(f'p50 {num(None)}'); s.end()"
 
 `StatusLine(stream)` decides from the stream: on a terminal it redraws the
 same line (or block of lines) in place — `\\r` and erase-to-end for one line,
@@ -21,7 +21,8 @@ import math
 import os
 import sys
 import time
-from typing import Callable, TextIO
+from collections.abc import Callable
+from typing import TextIO
 
 #: seconds between status lines written to a pipe or a log file
 LOG_EVERY_S = 10.0

@@ -198,7 +198,7 @@ def collect(paths: str | Path | list[str | Path]) -> Info:
 def _clock(t_ns: int | None) -> str:
     if t_ns is None:
         return "-"
-    return dt.datetime.fromtimestamp(t_ns / 1e9, dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
+    return dt.datetime.fromtimestamp(t_ns / 1e9, dt.UTC).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
 
 
 def _mb(n: int | None) -> str:
@@ -207,8 +207,10 @@ def _mb(n: int | None) -> str:
 
 def _table(rows: list[list[str]], right: set[int]) -> list[str]:
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    return ["  " + "  ".join(c.rjust(w) if i in right else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths))).rstrip()
-            for r in rows]
+    def cell(i: int, c: str) -> str:
+        return c.rjust(widths[i]) if i in right else c.ljust(widths[i])
+
+    return ["  " + "  ".join(cell(i, c) for i, c in enumerate(r)).rstrip() for r in rows]
 
 
 def render(info: Info) -> str:

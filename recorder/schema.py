@@ -1,7 +1,7 @@
 """JSON Schemas of the wire messages, generated from the protocol dataclasses (for MCAP `jsonschema` records).
 
-    python -c "from recorder.schema import json_schema; import json; print(json.dumps(json_schema('glh.Event'), indent=1))"
-    python -c "from recorder.schema import json_schema; import json; print(json.dumps(json_schema('glh.Target', arrays='numbers'), indent=1))"
+    python -c "from recorder.schema import json_schema as j; import json; print(json.dumps(j('glh.Event'), indent=1))"
+    python -c "from recorder.schema import json_schema as j; print(j('glh.Target', arrays='numbers'))"
 
 Two renderings of the same message map:
 

@@ -22,13 +22,14 @@ RANGE_KEYS = {"minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum"}
 
 def examples() -> list:
     z = np.zeros(NUM_NODES, np.float32)
+    f32 = np.float32
     return [
         GloveSample.example(),
         RawTactileFrame("r", 1, 2, 7, 3, z + 100.0, z + 1.5),
-        RawMocapFrame("r", 1, 2, "left", 9, "a", np.zeros((NUM_HAND_JOINTS, 3), np.float32), np.zeros(NUM_HAND_JOINTS, np.float32)),
-        Target("r", 1, 2, 3, "tk-stgn", np.full((3, NUM_NODES), 0.4, np.float32), np.full((3, NUM_NODES), 2.0, np.float32), 0.7),
-        Command("r", 1, 2, 3, "inspire-left", ("a", "b"), np.array([1.0, 2.0], np.float32), np.array([3.0, 4.0], np.float32)),
-        HandState("r", 1, 2, 3, "inspire-left", ("a",), np.array([5.0], np.float32), np.array([-1.0], np.float32), (0,), (0,)),
+        RawMocapFrame("r", 1, 2, "left", 9, "a", np.zeros((NUM_HAND_JOINTS, 3), f32), np.zeros(NUM_HAND_JOINTS, f32)),
+        Target("r", 1, 2, 3, "tk-stgn", np.full((3, NUM_NODES), 0.4, f32), np.full((3, NUM_NODES), 2.0, f32), 0.7),
+        Command("r", 1, 2, 3, "inspire-left", ("a", "b"), np.array([1.0, 2.0], f32), np.array([3.0, 4.0], f32)),
+        HandState("r", 1, 2, 3, "inspire-left", ("a",), np.array([5.0], f32), np.array([-1.0], f32), (0,), (0,)),
         Event("r", 1, 2, "start", 0, {"object": "jar"}),
     ]
 
