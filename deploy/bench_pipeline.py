@@ -87,11 +87,8 @@ def _spawn(role: str, *args: str) -> subprocess.Popen:
     """`glh ROLE ARGS`, stderr to a log file in _LOGS, else nowhere (a pipe nobody reads could fill and block)."""
     if _LOGS is None:
         return spawn_glh(role, *args, stderr=subprocess.DEVNULL)
-    f = open(_LOGS / f"{role}-{time.monotonic_ns()}.log", "w")
-    try:
-        return spawn_glh(role, *args, stderr=f)
-    finally:
-        f.close()  # the child has its own descriptor
+    with open(_LOGS / f"{role}-{time.monotonic_ns()}.log", "w") as f:
+        return spawn_glh(role, *args, stderr=f)  # the child has its own descriptor
 
 
 MODES = ("peer", "client")

@@ -96,7 +96,7 @@ def load_role(name: str) -> Role:
 
 def _load_json5(path: Path) -> dict:
     """Our JSON5 files are JSON with // comment lines (what deploy.zenoh_roles writes)."""
-    text = "\n".join(l for l in path.read_text().splitlines() if not l.lstrip().startswith("//"))
+    text = "\n".join(line for line in path.read_text().splitlines() if not line.lstrip().startswith("//"))
     return json.loads(text)
 
 
@@ -136,13 +136,11 @@ def check_role(role: Role, certs: Path | None = None) -> list[str]:
         conf = _load_json5(role.zenoh)
     except (ValueError, OSError) as e:
         return errs + [f"{role.zenoh}: not valid JSON5: {e}"]
-    try:
-        import zenoh
+    import zenoh
 
+    try:
         zenoh.Config.from_file(str(role.zenoh))
-    except ImportError:
-        pass
-    except Exception as e:  # zenoh's own validation (unknown fields, bad values)
+    except zenoh.ZError as e:  # zenoh's own validation (unknown fields, bad values)
         errs.append(f"{role.zenoh}: zenoh rejects it: {e}")
     want_mode = "router" if role.role == "router" else "client"
     if conf.get("mode") != want_mode:

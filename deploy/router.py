@@ -13,6 +13,8 @@ import json
 import sys
 import threading
 
+import zenoh
+
 from protocol.shutdown import stop_on_signals
 from protocol.zenoh_args import DEFAULT_ENDPOINT, add_zenoh_args, open_session, zenoh_config_from_args
 
@@ -41,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     try:
         run(a, stop_on_signals(), a.duration)
-    except Exception as e:  # zenoh raises ZError, e.g. when the port is taken
+    except zenoh.ZError as e:  # e.g. when the port is taken
         print(f"glh router: cannot start: {e} (is another router already listening there?)", file=sys.stderr)
         return 2
     return 0

@@ -256,8 +256,8 @@ def summary(out_dir: Path, since: float, rigs: list[str] | None = None, grasps: 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="glh up", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                epilog="examples:\n" + "\n".join(l for l in __doc__.splitlines()
-                                                                 if l.startswith("    glh up")))
+                                epilog="examples:\n" + "\n".join(line for line in __doc__.splitlines()
+                                                                 if line.startswith("    glh up")))
     p.add_argument("--sim", action="store_true", help="the simulated world closes the loop (MuJoCo, TK-STGN, hand)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="local config (default: deploy/local.toml)")
     p.add_argument("--rigs", type=int, default=1, help="number of rigs (default: 1)")
@@ -332,10 +332,10 @@ def main(argv: list[str] | None = None) -> int:
                 sup.poll()
                 width = shutil.get_terminal_size((160, 20)).columns
                 lines = [f"{c.name:<12} {c.status}"[:width] for c in children]
-                lines += [l[:width] for l in mon.lines()] + [board.line()]
+                lines += [line[:width] for line in mon.lines()] + [board.line()]
                 if tty and shown:
                     sys.stdout.write(f"\x1b[{shown}F")
-                sys.stdout.write("\n".join(f"{l}\x1b[K" if tty else l for l in lines) + "\n")
+                sys.stdout.write("\n".join(f"{line}\x1b[K" if tty else line for line in lines) + "\n")
                 sys.stdout.flush()
                 shown = len(lines)
                 if a.sim and sup.finished("world"):

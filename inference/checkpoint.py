@@ -144,7 +144,7 @@ def model_from_checkpoint(ck: dict[str, Any], path: str | Path = "<checkpoint>")
     try:
         model.load_state_dict(ck["state_dict"], strict=True)
     except RuntimeError as e:
-        first = [l.strip() for l in str(e).splitlines() if l.strip()][:3]
+        first = [line.strip() for line in str(e).splitlines() if line.strip()][:3]
         raise CheckpointError(f"{path}: weights do not match the {cfg.model} config: {' '.join(first)}") from None
     got = model_id(model)
     if got != ck["model_id"]:

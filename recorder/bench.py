@@ -210,7 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="glh bench recorder", description=(__doc__ or "").split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter,
                                 epilog="examples:\n" + "\n".join(
-                                    l for l in (__doc__ or "").splitlines() if l.startswith("    glh bench")))
+                                    line for line in (__doc__ or "").splitlines() if line.startswith("    glh bench")))
     p.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the figures as flat JSON")
     p.add_argument("--rates", default="10000,20000,30000,40000,50000,60000,70000,80000,100000",
                    help="zenoh ladder, msg/s (default: 10k..100k)")

@@ -28,7 +28,7 @@ log = logging.getLogger("glh.record")
 
 
 def _epilog() -> str:
-    return "examples:\n" + "\n".join(l for l in (__doc__ or "").splitlines() if l.startswith("    glh record"))
+    return "examples:\n" + "\n".join(line for line in (__doc__ or "").splitlines() if line.startswith("    glh record"))
 
 
 def _kv(text: str) -> tuple[str, str]:

@@ -97,7 +97,8 @@ def web_server(bind: str, grpc_port: int, web_port: int) -> Iterator[tuple[str, 
             wait_port(bind, web_port)
         except GlhError:
             proc.terminate()
-            raise GlhError(f"rerun --serve-web did not start: {(proc.communicate(timeout=5)[1] or '').strip()[-400:]}")
+            why = (proc.communicate(timeout=5)[1] or "").strip()[-400:]
+            raise GlhError(f"rerun --serve-web did not start: {why}") from None
         grpc = f"rerun+http://{bind}:{grpc_port}/proxy"
         yield grpc, f"http://{bind}:{web_port}/?url={grpc.replace('+', '%2B')}"
     finally:

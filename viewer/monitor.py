@@ -137,7 +137,7 @@ def run(zargs: argparse.Namespace, rig: str = "*", duration_s: float | None = No
             lines = mon.lines()
             if tty and shown:
                 out.write(f"\x1b[{shown}F")  # back to the first line we drew
-            out.write("\n".join(f"{l}\x1b[K" if tty else l for l in lines) + "\n")
+            out.write("\n".join(f"{line}\x1b[K" if tty else line for line in lines) + "\n")
             out.flush()
             shown = len(lines)
             if t_end and time.monotonic() >= t_end:

@@ -132,7 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="glh glove", description=__doc__.split("\n\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="examples:\n" + "\n".join(l for l in __doc__.splitlines() if l.startswith("    ")))
+        epilog="examples:\n" + "\n".join(line for line in __doc__.splitlines() if line.startswith("    ")))
     p.add_argument("--source", choices=sorted(SOURCES), default="synthetic", help="glove source (default: synthetic)")
     p.add_argument("--rig", default="rig1", help="rig name in the keys, glh/<rig>/... (default: rig1)")
     p.add_argument("--rate", type=float, default=15.0, help="model rate in Hz (default: 15)")

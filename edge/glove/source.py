@@ -96,10 +96,10 @@ class GloveSource(ABC):
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def open(self) -> None:
+    def open(self) -> None:  # noqa: B027 - optional hook: a source without devices has nothing to open
         """Acquire devices; raise SourceError saying what to check if one is missing."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - optional hook, like open()
         """Release devices; must be idempotent."""
 
     @abstractmethod

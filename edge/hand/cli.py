@@ -25,7 +25,7 @@ from protocol.errors import GlhError
 from protocol.shutdown import stop_on_signals
 from protocol.zenoh_args import add_zenoh_args
 
-EPILOG = ("examples:\n" + "\n".join(l for l in (__doc__ or "").splitlines() if l.startswith("    glh hand"))
+EPILOG = ("examples:\n" + "\n".join(line for line in (__doc__ or "").splitlines() if line.startswith("    glh hand"))
           + "\n\nsubcommands: `glh hand profiles` lists the shipped profiles; `glh hand check PROFILE` explains one.\n"
             "simulated devices: --port sim://inspire, --port sim://ti5, --can-interface virtual (ruiyan)")
 

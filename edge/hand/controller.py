@@ -450,7 +450,7 @@ def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Ca
         log.error("%s: driver error: %s", cfg.rig, e)
         try:
             event("error", reason=str(e)[:200])
-        except Exception:  # pragma: no cover - publishing must not hide the driver error
+        except Exception:  # noqa: BLE001  # pragma: no cover - publishing must not hide the driver error
             pass
     return stats
 

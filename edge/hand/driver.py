@@ -159,7 +159,7 @@ class HandDriver(ABC):
     def __exit__(self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None) -> None:
         try:
             self.safe()
-        except Exception as err:  # the hand may be why we are leaving: report, still close
+        except Exception as err:  # noqa: BLE001 - the hand may be why we are leaving: report, still close
             log.error("%s: could not apply the safe state on exit: %s", self.name, err)
         finally:
             self.close()

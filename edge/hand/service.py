@@ -139,7 +139,7 @@ def emit_safe(emit, ctl: HandController, driver: HandDriver, rig: str, profile: 
     try:
         emit(Command(rig, 0, 0, time.time_ns(), profile, ctl.profile.actuator_names, sp,
                      ctl.profile.force_ceiling_n, safe=True, reason=reason))
-    except Exception as e:  # pragma: no cover - the session may already be gone
+    except Exception as e:  # noqa: BLE001  # pragma: no cover - the session may already be gone
         log.debug("could not publish the final safe command: %s", e)
 
 

@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     rtfs, walls = [], []
     for i in range(n):
         t = time.perf_counter()
-        r = run_episode(EpisodeSpec(a.object, episode=i), world=w)
+        run_episode(EpisodeSpec(a.object, episode=i), world=w)
         wall = time.perf_counter() - t
         walls.append(wall)
         rtfs.append(10.0 / wall)

@@ -147,7 +147,6 @@ class ScriptedDemonstrator:
         self.world = world
         self.v = variation or Variation()
         obj = world.obj
-        mode = obj.grasp_mode
         mu = float(world.model.geom_friction[self._object_geom()][0])
         self.finger_force_n = float(np.clip(3.0 * obj.mass_kg * G / mu + 2.0, 3.0, 14.0)) * self.v.force
         self.target_n = {f: self.finger_force_n * s for f, s in FORCE_SHARE.items()}

@@ -37,7 +37,7 @@ def specs(objects: list[str], demonstrators: list[str], grasps: int, seed: int, 
     out = []
     for sk in demonstrators:
         for obj in objects:
-            for g in range(grasps):
+            for _ in range(grasps):
                 out.append(EpisodeSpec(obj, sk, seed, len(out), raw=raw, randomization=rnd,
                                        t0_ns=T0_NS + len(out) * EPISODE_SPACING_NS))
     return out

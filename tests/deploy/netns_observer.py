@@ -8,6 +8,7 @@ import json
 import sys
 import threading
 import time
+from pathlib import Path
 
 import msgpack
 import zenoh
@@ -16,7 +17,7 @@ from protocol import codec
 
 
 def observe(conf: str, rig: str, out: str) -> None:
-    f = open(out, "w", buffering=1)
+    f = open(out, "w", buffering=1)  # noqa: SIM115 - written to until the process is killed
     lock = threading.Lock()
 
     def on(s: zenoh.Sample) -> None:
@@ -61,7 +62,7 @@ def intrude(conf: str, rig: str, n: int, out: str) -> None:
             time.sleep(0.5)
     except Exception as e:  # noqa: BLE001
         res["error"] = str(e)[:200]
-    json.dump(res, open(out, "w"))
+    Path(out).write_text(json.dumps(res))
 
 
 if __name__ == "__main__":

@@ -95,8 +95,9 @@ class Net:
     def run(self, host: str | None, argv: list[str], log: Path) -> subprocess.Popen:
         ns = self.core if host is None else self.hosts[host][0]
         env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONUNBUFFERED="1")
-        p = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, *argv], cwd=ROOT, env=env,
-                             stdout=open(log, "w"), stderr=subprocess.STDOUT)
+        with open(log, "w") as out:  # the child keeps its own descriptor
+            p = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, *argv], cwd=ROOT, env=env,
+                                 stdout=out, stderr=subprocess.STDOUT)
         self.procs.append(p)
         return p
 

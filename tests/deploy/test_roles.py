@@ -88,7 +88,7 @@ def test_faultproxy_udp_drop_block_and_control(tmp_path):
     srv = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     srv.bind(("127.0.0.1", 0))
     srv.settimeout(2)
-    with FaultProxy("127.0.0.1:0", "127.0.0.1:%d" % srv.getsockname()[1], drop=0.2, udp=True, seed=1) as fp:
+    with FaultProxy("127.0.0.1:0", f"127.0.0.1:{srv.getsockname()[1]}", drop=0.2, udp=True, seed=1) as fp:
         ctl = str(tmp_path / "fp.sock")
         fp.serve_control(ctl)
         c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -58,7 +58,7 @@ def test_split_by_episode_and_stats_from_train(episodes):
 
 
 def test_npz_round_trip(tmp_path, episodes):
-    p = save_npz(episodes[:2], tmp_path / "x.npz")
+    save_npz(episodes[:2], tmp_path / "x.npz")
     back = load_episodes([tmp_path])
     assert len(back) == 2 and np.array_equal(back[1].glove, episodes[1].glove)
     assert back[0].labels == episodes[0].labels

@@ -45,7 +45,7 @@ def test_kinematics_binding():
 
 
 def test_pad_positions_mirror_for_left():
-    r, l = t.pad_position_m("right"), t.pad_position_m("left")
-    assert r.shape == (25, 3)
-    assert np.allclose(r[:, 0], -l[:, 0]) and np.allclose(r[:, 1:], l[:, 1:])
-    assert r[t.NODE_INDEX["Thumb3"], 0] > 0 > r[t.NODE_INDEX["Pinky3"], 0]
+    right, left = t.pad_position_m("right"), t.pad_position_m("left")
+    assert right.shape == (25, 3)
+    assert np.allclose(right[:, 0], -left[:, 0]) and np.allclose(right[:, 1:], left[:, 1:])
+    assert right[t.NODE_INDEX["Thumb3"], 0] > 0 > right[t.NODE_INDEX["Pinky3"], 0]

@@ -35,7 +35,7 @@ def _write_session(path: Path, rig: str = "r1", episodes: int = 2, samples: int 
 
         for e in range(episodes):
             put(Event(rig, 0, t, "start", e, {"object": f"obj{e}"}))
-            for i in range(samples):
+            for _ in range(samples):
                 t += 66_000_000
                 for m in every_message(rig, t):
                     put(m)

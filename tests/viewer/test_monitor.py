@@ -37,6 +37,6 @@ def test_glh_up_runs_the_local_pipeline(tmp_path):
     out, err = stop(p, timeout=60)
     assert p.returncode == 0, err
     assert "rig1" in out and " Hz" in out
-    summary = [l for l in err.splitlines() if l.startswith("glh up: rig1:")]
+    summary = [line for line in err.splitlines() if line.startswith("glh up: rig1:")]
     assert summary and " 0 gaps, 0 malformed" in summary[0], err
     assert int(summary[0].split()[3]) >= 45  # ≥ 45 samples in 6 s at 15 Hz after start-up

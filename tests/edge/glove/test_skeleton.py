@@ -1,6 +1,6 @@
 import pytest
 
-from edge.glove.skeleton import load_skeleton, templates
+from edge.glove.skeleton import TEMPLATE_DIR, load_skeleton, templates
 from protocol.errors import ConfigError
 
 
@@ -13,7 +13,7 @@ def test_templates_ship_and_load():
 
 def test_errors_name_the_file_and_field(tmp_path):
     good = (load_skeleton("hand-18.5cm-right"), tmp_path / "me.toml")
-    text = open(__import__("edge.glove.skeleton", fromlist=["x"]).TEMPLATE_DIR / "hand-18.5cm-right.toml").read()
+    text = (TEMPLATE_DIR / "hand-18.5cm-right.toml").read_text()
     p = good[1]
     p.write_text(text.replace("Index3 = 0.0185", "Index3 = -1"))
     with pytest.raises(ConfigError, match=r"me.toml: bone_length_m.Index3: -1"):
