@@ -13,13 +13,22 @@ never fight over the GIL. Publishes `glh/<rig>/target` (protocol.messages.Target
 and ĥ, steady_prob = mean over nodes of σ(b̂), `t_capture_ns` of the newest
 sample, the checkpoint's model id) and holds the liveliness token
 `glh/<rig>/alive/infer` for every rig it serves (dropped after --rig-timeout
-seconds of silence). A gap in a rig's `seq`, a sample that does not decode
-(NaN, out of range, …) or one without kinematics resets that rig's window:
-no target until M fresh samples; nothing malformed reaches the model.
+seconds of silence). Every payload is untrusted: a rig's glove stream has
+one owner at a time (the first publisher whose valid sample arrives; another
+takes over only after --owner-timeout seconds of its silence), and samples of
+any other publisher, samples that do not decode (wrong types, NaN, out of
+range, oversize, …), carry no kinematics, have a `t_capture_ns` more than
+--max-clock-skew seconds (default 5) from this host's clock, or repeat or go
+back in `seq` are dropped and counted by reason, key and publisher (one log
+line per second for each), without touching the owner's window; nothing
+malformed reaches the model. One missing sample of the owner is bridged (the
+mean of its neighbours), so a loss costs that sample's target only; a longer
+gap restarts the window: no target until M fresh samples.
 Runs on CUDA when present (--device auto) and through ONNX Runtime on CPU
 when it is installed (--backend auto). A status line on stderr every second:
 rigs, targets/s, batch size, P-Time (glove capture -> target published)
-p50/p99, forward time, gaps, rejected samples.
+p50/p99, forward time, gaps, bridged, rejected, foreign, out-of-order, skewed
+and shed samples.
 """
 
 from __future__ import annotations
@@ -29,8 +38,9 @@ import logging
 import sys
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -38,10 +48,13 @@ from inference.dataset import model_input
 from protocol import codec, keys
 from protocol.errors import DecodeError, GlhError, KeyExprError
 from protocol.messages import ANGLE_MAX_RAD, FORCE_MAX_N, GloveSample, Target
+from protocol.ownership import StreamOwner, publisher_id
+from protocol.ratelog import RateLimitedLog
 from protocol.shutdown import stop_on_signals
 from protocol.zenoh_args import add_zenoh_args, open_session
 
 log = logging.getLogger("glh.infer")
+MAX_SAMPLE_BYTES = 4096  # an encoded GloveSample is ~550 bytes: anything above is dropped unread
 
 
 @dataclass
@@ -57,6 +70,8 @@ class InferConfig:
     duration_s: float | None = None
     max_targets: int | None = None  # stop after this many targets in all (tests)
     status_every_s: float = 1.0
+    max_skew_s: float = 5.0  # a sample's t_capture_ns further than this from this host's clock is dropped
+    owner_timeout_s: float = 1.0  # a rig's glove publisher silent this long: another may take the rig over
 
     def __post_init__(self) -> None:
         if self.device != "auto" and self.device != "cpu" and not self.device.startswith("cuda"):
@@ -65,6 +80,8 @@ class InferConfig:
             raise GlhError(f"--backend {self.backend!r}: use auto, torch or onnx")
         if self.max_batch < 1 or self.rig_timeout_s <= 0:
             raise GlhError("--max-batch must be >= 1 and --rig-timeout > 0")
+        if not (0 < self.max_skew_s <= 3600) or not (0 < self.owner_timeout_s <= 3600):
+            raise GlhError("--max-clock-skew and --owner-timeout must lie in (0, 3600] seconds")
 
 
 @dataclass
@@ -73,25 +90,44 @@ class RigWindow:
     last_seq: int | None = None
     t_capture_ns: int = 0  # of the newest sample
     pending: bool = False  # a new sample since the last tick, and a full window
-    seen_s: float = 0.0  # time.monotonic() of the last sample
+    seen_s: float = 0.0  # clock() of the last sample
     target_seq: int = 0
 
 
 @dataclass
 class BankStats:
     samples: int = 0
-    gaps: int = 0
+    gaps: int = 0  # seq gaps of an owner's stream (one missing sample: bridged; more: the window restarts)
+    interpolated: int = 0  # missing samples bridged by interpolation
     rejected: int = 0  # did not decode, or no kinematics
+    foreign: int = 0  # from a publisher other than the rig's owner
+    out_of_order: int = 0  # seq not after the owner's last
+    skewed: int = 0  # t_capture_ns outside the skew window
+    shed: int = 0  # dropped unread: the queue of not-yet-owned streams was full
     resets: int = 0
 
 
 class WindowBank:
-    """Per-rig windows of the last M samples: transport-free, thread-safe."""
+    """Per-rig windows of the last M samples: transport-free, thread-safe.
 
-    def __init__(self, history: int):
+    Each rig's stream has one owner (protocol.ownership.StreamOwner): samples of any other publisher, samples
+    that do not decode or carry no kinematics, `t_capture_ns` outside `max_skew_s` of `clock_ns()`, and seq
+    that repeats or goes back are dropped and counted (`stats`, and `rejects` by reason, key and publisher)
+    without touching the owner's window. One missing sample of the owner is bridged (the window gets the mean
+    of its neighbours: the lost sample costs its own target only); a longer gap restarts the window.
+    """
+
+    def __init__(self, history: int, max_skew_s: float = 5.0, owner_timeout_s: float = 1.0,
+                 clock_ns: Callable[[], int] = time.time_ns, clock: Callable[[], float] = time.monotonic,
+                 holders: Callable[[str], frozenset[str] | None] | None = None):
         self.history = history
+        self.max_skew_ns = int(max_skew_s * 1e9)
+        self.clock_ns, self.clock = clock_ns, clock
         self.rigs: dict[str, RigWindow] = {}
+        self.owners = StreamOwner(owner_timeout_s, clock, holders)
         self.stats = BankStats()
+        self.rejects: Counter[tuple[str, str, str]] = Counter()  # (reason, key, publisher or '?') -> count
+        self.warn = RateLimitedLog(log)
         self.lock = threading.Lock()
         self.ready = threading.Event()  # set when some rig has a pending window
 
@@ -105,6 +141,16 @@ class WindowBank:
         w = self.rigs.get(rig)
         return w is not None and w.pending
 
+    def admit(self, rig: str, publisher: str | None) -> bool:
+        """Is a sample of `publisher` for `rig` worth decoding (the owner's, or a candidate's)?"""
+        return self.owners.admit(rig, publisher)
+
+    def count(self, reason: str, key: str, publisher: str | None, detail: str = "") -> None:
+        """One dropped sample: counted by reason, key and publisher; one log line per second for each."""
+        who = publisher or "?"
+        self.rejects[(reason, key, who)] += 1
+        self.warn(f"{reason} sample", f"{key} (publisher {who})", detail)
+
     def reset(self, rig: str) -> None:
         with self.lock:
             w = self._rig(rig)
@@ -113,31 +159,60 @@ class WindowBank:
             w.last_seq = None
             self.stats.resets += 1
 
-    def reject(self, rig: str | None, reason: str) -> None:
-        """A sample of rig (None: unknown) did not decode or is unusable: count it, reset the window."""
+    def reject(self, key: str, publisher: str | None, reason: str) -> None:
+        """A sample did not decode: count it; no window changes (the owner's next sample bridges a gap)."""
         self.stats.rejected += 1
-        if rig is not None:
-            self.reset(rig)
+        self.count("malformed", key, publisher, reason)
 
-    def push(self, s: GloveSample) -> None:
+    def push(self, s: GloveSample, publisher: str | None = None, key: str | None = None) -> bool:
+        """One decoded sample of `publisher`; True when it went into its rig's window."""
+        key = key or keys.glove_sample(s.rig)
+        skew = s.t_capture_ns - self.clock_ns()
+        if abs(skew) > self.max_skew_ns:
+            self.stats.skewed += 1
+            self.count("clock skew", key, publisher, f"t_capture_ns {skew / 1e9:+.3g} s from this host's clock "
+                                                    f"(window ±{self.max_skew_ns / 1e9:g} s)")
+            return False
         x = np.stack([s.bone_length_m, s.angle_rad, s.angular_velocity_rad_s, s.force_n], axis=-1)  # (25, 4)
         if not s.kinematics_valid or not np.isfinite(x).all():
-            self.reject(s.rig, "no kinematics" if s.kinematics_valid else "non-finite values")
-            return
+            self.stats.rejected += 1
+            self.count("unusable", key, publisher, "no kinematics" if s.kinematics_valid else "non-finite values")
+            return False
         with self.lock:
-            w = self._rig(s.rig)
-            if w.last_seq is not None and s.seq != w.last_seq + 1:
-                self.stats.gaps += 1
-                self.stats.resets += 1
-                w.samples.clear()
-            w.last_seq = s.seq
-            w.samples.append(model_input(x, s.pad_valid))
-            w.t_capture_ns = s.t_capture_ns
-            w.seen_s = time.monotonic()
-            self.stats.samples += 1
-            if len(w.samples) == self.history:
-                w.pending = True
-                self.ready.set()
+            w = self.rigs.get(s.rig)
+            if not self.owners.admit(s.rig, publisher):  # an owner took the rig since the callback admitted it
+                self.stats.foreign += 1
+                drop = ("foreign", f"rig {s.rig} is {self.owners.owner.get(s.rig)}'s")
+            elif w is not None and w.last_seq is not None and self.owners.owner.get(s.rig) == publisher \
+                    and s.seq <= w.last_seq:
+                self.stats.out_of_order += 1
+                drop = ("out of order", f"seq {s.seq} not after {w.last_seq}")
+            else:
+                w = self._rig(s.rig)
+                if self.owners.accept(s.rig, publisher):  # a new owner: a fresh window
+                    w.samples.clear()
+                    w.pending = False
+                    w.last_seq = None
+                xin = model_input(x, s.pad_valid)
+                if w.last_seq is not None and s.seq != w.last_seq + 1:
+                    self.stats.gaps += 1
+                    if s.seq == w.last_seq + 2 and w.samples:  # one sample lost: bridge it
+                        w.samples.append(0.5 * (w.samples[-1] + xin))
+                        self.stats.interpolated += 1
+                    else:
+                        self.stats.resets += 1
+                        w.samples.clear()
+                w.last_seq = s.seq
+                w.samples.append(xin)
+                w.t_capture_ns = s.t_capture_ns
+                w.seen_s = self.clock()
+                self.stats.samples += 1
+                if len(w.samples) == self.history:
+                    w.pending = True
+                    self.ready.set()
+                return True
+        self.count(drop[0], key, publisher, drop[1])
+        return False
 
     def take(self, max_batch: int) -> tuple[list[str], np.ndarray, list[int], list[int]]:
         """(rigs, x (B, M, 25, 4), t_capture_ns, target seq) of the pending rigs; clears them."""
@@ -158,11 +233,12 @@ class WindowBank:
 
     def expire(self, timeout_s: float) -> list[str]:
         """Forget rigs silent for timeout_s; returns them."""
-        now = time.monotonic()
+        now = self.clock()
         with self.lock:
             gone = [r for r, w in self.rigs.items() if now - w.seen_s > timeout_s]
             for r in gone:
                 del self.rigs[r]
+                self.owners.forget(r)
         return gone
 
 
@@ -196,7 +272,9 @@ def status_line(model_id: str, backend: str, device: str, bank: WindowBank, st: 
     return (f"infer [{model_id} {backend}/{device}] rigs={len(bank.rigs)} {rate:6.1f} targets/s "
             f"batch~{_pct(st.batch, 50):.0f} "
             f"P-Time p50 {_pct(st.ptime_ms, 50):.2f} ms p99 {_pct(st.ptime_ms, 99):.2f} ms "
-            f"forward p50 {_pct(st.forward_ms, 50):.3f} ms  gaps={b.gaps} rejected={b.rejected}")
+            f"forward p50 {_pct(st.forward_ms, 50):.3f} ms  gaps={b.gaps} bridged={b.interpolated} "
+            f"rejected={b.rejected} foreign={b.foreign} out-of-order={b.out_of_order} skewed={b.skewed} "
+            f"shed={b.shed}")
 
 
 def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | None = None) -> ServiceStats:
@@ -216,32 +294,54 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
     predict = make_predictor(model, cfg.backend, cfg.device, cfg.threads)  # type: ignore[arg-type]
     for b in sorted({1, min(cfg.max_batch, 32), cfg.max_batch}):  # first calls allocate: not on a rig's time
         predict(np.zeros((b, model.cfg.history, model.cfg.n_nodes, 4), np.float32))
-    bank = WindowBank(model.cfg.history)
+    bank = WindowBank(model.cfg.history, cfg.max_skew_s, cfg.owner_timeout_s)
     st = ServiceStats()
     log.info("infer: %s (%s) on %s/%s, window M=%d, horizon P=%d", model_id, model.cfg.model, predict.backend,
              predict.device, model.cfg.history, model.cfg.horizon)
 
-    # (key, payload) as received, decoded by the loop; bounded (~1 s of 200 rigs): under overload the oldest go,
-    # and the seq gap they leave resets their rig's window (counted in gaps)
-    inq: deque[tuple[str, bytes]] = deque(maxlen=16 * cfg.max_batch)
+    # (key, payload, publisher) as received, decoded by the loop. `inq`: samples of a rig's owner; `cand`: of rigs
+    # without an owner yet (or whose owner fell silent), where floods of garbage land. Both bounded (~1 s of 200
+    # rigs): under overload inq's oldest go (an owner's lost sample is a seq gap), cand's newest (counted: shed). The
+    # loop reads inq first, so nobody else's traffic can push an owner's samples out or delay them.
+    inq: deque[tuple[str, bytes, str | None]] = deque(maxlen=16 * cfg.max_batch)
+    cand: deque[tuple[str, bytes, str | None]] = deque()
+    cand_max, cand_lock = 16 * cfg.max_batch, threading.Lock()
     wake = threading.Event()
+    owner_of = bank.owners.owner
+    in_cand: Counter[str] = Counter()  # rig -> its samples in cand: while any, the rig's next ones queue behind them
 
     def on_sample(sample: zenoh.Sample) -> None:  # a Zenoh thread: hold the GIL as briefly as possible
-        inq.append((str(sample.key_expr), sample.payload.to_bytes()))
-        wake.set()
+        try:
+            key, pub = str(sample.key_expr), publisher_id(sample)
+            parts = key.split("/")
+            rig = parts[1] if len(parts) > 2 else key
+            if len(sample.payload) > MAX_SAMPLE_BYTES:
+                bank.stats.rejected += 1
+                bank.count("oversize", key, pub, f"{len(sample.payload)} bytes (a glove sample is < 1 kB)")
+            elif rig in owner_of and owner_of[rig] == pub and not in_cand[rig]:  # (its earlier ones read first)
+                inq.append((key, sample.payload.to_bytes(), pub))
+                wake.set()
+            elif bank.admit(rig, pub):
+                with cand_lock:
+                    if len(cand) >= cand_max:  # full: the newest goes (the rigs' first samples are in already)
+                        bank.stats.shed += 1
+                        return
+                    in_cand[rig] += 1
+                    cand.append((key, sample.payload.to_bytes(), pub))
+                wake.set()
+            else:
+                bank.stats.foreign += 1
+                bank.count("foreign", key, pub, f"rig {rig} is {owner_of.get(rig)}'s")
+        except Exception as e:  # noqa: BLE001 - never out of a callback: counted and logged
+            bank.count("internal error", str(sample.key_expr), None, f"{type(e).__name__}: {e}")
 
-    def ingest(key: str, payload: bytes) -> None:
+    def ingest(key: str, payload: bytes, pub: str | None) -> None:
         try:
             msg = codec.decode(payload, key, expect=GloveSample)
         except DecodeError as e:
-            try:
-                rig = keys.parse(key).rig
-            except KeyExprError:
-                rig = None
-            log.warning("dropped sample: %s", e)
-            bank.reject(rig, e.reason)
+            bank.reject(key, pub, e.reason)
             return
-        bank.push(msg)
+        bank.push(msg, pub, key)
 
     with open_session(zargs) as session:
         sub = session.declare_subscriber(keys.glove_sample("*"), on_sample)
@@ -252,16 +352,24 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
         try:
             while not stop.is_set():
                 wake.clear()
-                if not inq and not bank.ready.is_set():
+                if not inq and not cand and not bank.ready.is_set():
                     wake.wait(0.05)
                 # what arrived since the last forward is one batch; a second sample of a rig whose window is
                 # still pending waits for the next one, so every sample gets its target (no coalescing)
                 for _ in range(len(inq)):
-                    key, payload = inq[0]
-                    if bank.is_pending(key.split("/", 2)[1] if key.count("/") >= 2 else key):
+                    key, payload, pub = inq[0]
+                    if bank.is_pending(key.split("/", 2)[1]):
                         break
                     inq.popleft()
-                    ingest(key, payload)
+                    ingest(key, payload, pub)
+                for _ in range(min(len(cand), 4 * cfg.max_batch)):  # a garbage flood: bounded work per tick
+                    key, payload, pub = cand[0]
+                    if bank.is_pending(key.split("/", 2)[1]):
+                        break
+                    with cand_lock:
+                        cand.popleft()
+                        in_cand[key.split("/", 2)[1]] -= 1
+                    ingest(key, payload, pub)
                 if bank.ready.is_set():
                     rigs, x, ts, seqs = bank.take(cfg.max_batch)
                     if rigs:
@@ -286,6 +394,7 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
                         st.batch.append(len(rigs))
                 now = time.monotonic()
                 if now >= t_status:
+                    bank.warn.flush()  # the counts of drops folded since the last line
                     for r in bank.expire(cfg.rig_timeout_s):
                         if r in tokens:
                             tokens.pop(r).undeclare()
@@ -302,6 +411,7 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
                     break
         finally:
             sub.undeclare()
+            bank.warn.flush()
             for tok in tokens.values():
                 tok.undeclare()
             for p in publishers.values():
@@ -328,6 +438,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-batch", type=int, default=256, help="rigs per forward at most (default: 256)")
     p.add_argument("--rig-timeout", type=float, default=5.0, metavar="S",
                    help="forget a rig silent for S seconds (default: 5)")
+    p.add_argument("--max-clock-skew", type=float, default=5.0, metavar="S",
+                   help="drop samples whose t_capture_ns is more than S seconds from this host's clock "
+                        "(default: 5; the glove hosts' clocks must agree within it: NTP)")
+    p.add_argument("--owner-timeout", type=float, default=1.0, metavar="S",
+                   help="a rig's glove stream belongs to one publisher; another may take it over after S seconds "
+                        "of silence (default: 1)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     add_zenoh_args(p)
     p.add_argument("-v", "--verbose", action="store_true")
@@ -341,7 +457,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(name)s: %(message)s")
     try:
         cfg = InferConfig(checkpoint=args.checkpoint, device=args.device, backend=args.backend, threads=args.threads,
-                          max_batch=args.max_batch, rig_timeout_s=args.rig_timeout, duration_s=args.duration)
+                          max_batch=args.max_batch, rig_timeout_s=args.rig_timeout, duration_s=args.duration,
+                          max_skew_s=args.max_clock_skew, owner_timeout_s=args.owner_timeout)
         st = run(cfg, args, stop=stop_on_signals())
     except (GlhError, RuntimeError) as e:
         print(f"glh infer: {e}", file=sys.stderr)

@@ -37,7 +37,7 @@ import math
 import re
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal, Protocol, get_args
@@ -51,6 +51,7 @@ from protocol import codec
 from protocol.errors import ConfigError, DecodeError, DriverError
 from protocol.keys import validate_rig
 from protocol.messages import Command, Event, GloveSample, HandState, Message, Target
+from protocol.ratelog import RateLimitedLog
 
 log = logging.getLogger("glh.hand")
 
@@ -79,6 +80,8 @@ class ControllerConfig:
     accept_models: tuple[str, ...] = DEFAULT_MODELS  # empty: accept any model name
     failover_grace_s: float = 0.02  # a standby inference host's newer target wins when the followed one is this late
     require_source: bool = False  # accept only targets whose publisher holds an inference liveliness token
+    max_skew_s: float = 5.0  # t_capture_ns further than this from the hand's clock: dropped ('clock skew')
+    owner_timeout_s: float = 1.0  # the followed glove publisher silent this long: another may take the rig over
     duration_s: float | None = None
     max_commands: int | None = None
 
@@ -92,6 +95,10 @@ class ControllerConfig:
             raise ConfigError(f"watchdog_periods: {self.watchdog_periods} outside (0, 2]")
         if not 0 <= self.steady_off <= self.steady_on <= 1:
             raise ConfigError("steady_off <= steady_on must both lie in [0, 1]")
+        if not (math.isfinite(self.max_skew_s) and 0 < self.max_skew_s <= 3600):
+            raise ConfigError(f"max_skew_s: {self.max_skew_s} outside (0, 3600]")
+        if not (math.isfinite(self.owner_timeout_s) and 0 < self.owner_timeout_s <= 3600):
+            raise ConfigError(f"owner_timeout_s: {self.owner_timeout_s} outside (0, 3600]")
 
     @property
     def period_s(self) -> float:
@@ -101,20 +108,39 @@ class ControllerConfig:
 # ---- inbox ---------------------------------------------------------------------------
 
 class Inbox:
-    """Latest valid Target / GloveSample of one rig, with arrival times; counts every drop by reason."""
+    """Latest valid Target / GloveSample of one rig, with arrival times; counts every drop by reason.
 
-    def __init__(self, cfg: ControllerConfig):
+    Only valid input from the followed sources moves the watchdog (`t_target`, `t_sample`): a sample or
+    target that does not decode, is for another rig, carries a `t_capture_ns` outside `max_skew_s` of this
+    hand's clock, repeats or goes back in `seq` / capture time (a replay), or comes from a glove publisher
+    other than the one followed (`sample_source`: the first valid one; another takes over only after
+    `owner_timeout_s` of silence) is dropped and counted, by reason in `dropped` and by (reason, key,
+    publisher) in `rejects`, with one rate-limited log line per reason, key and publisher per second.
+    `clock_ns` (wall clock, for the skew check) and `clock` (monotonic, arrival times) are injectable.
+    """
+
+    def __init__(self, cfg: ControllerConfig, clock_ns: Callable[[], int] = time.time_ns,
+                 clock: Callable[[], float] = time.monotonic):
         self.cfg = cfg
+        self.clock_ns, self.clock = clock_ns, clock
         self.cond = threading.Condition()
         self.target: Target | None = None
         self.sample: GloveSample | None = None
-        self.t_target = -math.inf  # time.monotonic() of arrival
+        self.t_target = -math.inf  # clock() of arrival
         self.t_sample = -math.inf
         self.new_target = self.new_sample = False
         self.estop: str | None = None  # reason, once an estop arrived
         self.resync = False  # the world handed the hand over (takeover): restart the set-point from the glove
         self.dropped: Counter[str] = Counter()
+        self.rejects: Counter[tuple[str, str, str]] = Counter()  # (reason, key, publisher or '?') -> count
         self.received: Counter[str] = Counter()
+        self.warn = RateLimitedLog(log)
+        # the glove publisher followed (its Zenoh id; None: samples carry no publisher id), its last seq
+        self.sample_source: str | None = None
+        self.sample_seq = -1
+        self.t_sample_source = -math.inf  # clock() of its last valid sample
+        self.sample_times: deque[int] = deque(maxlen=64)  # t_capture_ns of its recent samples
+        self.target_seq = -1  # seq of the newest accepted target (of the followed source)
         # failover between inference hosts (targets attributed to their publishing session, see offer(source=))
         self.followed: str | None = None
         self.pending: tuple[Target, str, float] | None = None  # (standby target, its source, deadline)
@@ -127,51 +153,106 @@ class Inbox:
         self.on_unattributed: Callable[[str | None], None] | None = None
         self.unattributed: Counter[str] = Counter()  # publisher (or '?') -> targets dropped
 
-    def _drop(self, key: str, reason: str) -> None:
-        self.dropped[reason.split(":")[0]] += 1
-        log.warning("dropped %s: %s", key, reason)
+    def _drop(self, key: str, reason: str, source: str | None = None) -> None:
+        what = reason.split(":")[0]
+        who = source or "?"
+        self.dropped[what] += 1
+        self.rejects[(what, key, who)] += 1
+        self.warn(what, f"{key} (publisher {who})", reason[len(what) + 2:] if ":" in reason else "")
+
+    def _sane_time(self, key: str, msg: Target | GloveSample, source: str | None) -> bool:
+        skew_ns = msg.t_capture_ns - self.clock_ns()
+        if abs(skew_ns) > self.cfg.max_skew_s * 1e9:
+            self._drop(key, f"clock skew: t_capture_ns {skew_ns / 1e9:+.3g} s from this host's clock "
+                            f"(window ±{self.cfg.max_skew_s:g} s)", source)
+            return False
+        return True
 
     def offer(self, key: str, payload: bytes, kind: type[Message], source: str | None = None) -> bool:
         """Decode + validate one payload for `kind` (Target or GloveSample); True when kept.
 
-        `source` names the session that published a Target (its Zenoh id): the inbox follows one source;
-        another source's target for a newer glove sample replaces it only when the followed source has not
-        delivered that sample within failover_grace_s (see poll()): the switch to a standby inference host.
+        `source` names the session that published it (its Zenoh id). Samples: see the class docstring.
+        Targets: the inbox follows one source; another source's target for a newer glove sample replaces it
+        only when the followed source has not delivered that sample within failover_grace_s (see poll()), and
+        only for a glove sample this hand has received from its glove: the switch to a standby inference host.
         """
         try:
             msg = codec.decode(payload, key, expect=kind)
         except DecodeError as e:
-            self._drop(key, f"malformed: {e.reason}")
+            self._drop(key, f"malformed: {e.reason}", source)
             return False
         if msg.rig != self.cfg.rig:
-            self._drop(key, f"other rig: message for {msg.rig!r}")
+            self._drop(key, f"other rig: message for {msg.rig!r}", source)
             return False
-        if isinstance(msg, Target) and self.cfg.require_source and (source is None or source not in self.attributed):
+        if not self._sane_time(key, msg, source):
+            return False
+        if isinstance(msg, GloveSample):
+            return self._offer_sample(key, msg, source)
+        if self.cfg.require_source and (source is None or source not in self.attributed):
             who = source or "?"
             self.unattributed[who] += 1
             self.dropped["unattributed"] += 1
-            # a flood must not flood the log
-            if self.unattributed[who] in (1, 10) or self.unattributed[who] % 1000 == 0:
-                log.warning("dropped %s: unattributed: publisher %s holds no %s token (%d so far)", key, who,
-                            "inference", self.unattributed[who])
+            self.rejects[("unattributed", key, who)] += 1
+            self.warn("unattributed", f"{key} (publisher {who})", "holds no inference token")
             if self.on_unattributed is not None:
                 self.on_unattributed(source)
             return False
-        if isinstance(msg, Target) and self.cfg.accept_models and msg.model not in self.cfg.accept_models \
+        if self.cfg.accept_models and msg.model not in self.cfg.accept_models \
                 and model_family(msg.model) not in self.cfg.accept_models:
-            self._drop(key, f"unknown model: {msg.model!r} (accepted: {', '.join(self.cfg.accept_models)})")
+            self._drop(key, f"unknown model: {msg.model!r} (accepted: {', '.join(self.cfg.accept_models)})", source)
             return False
-        if isinstance(msg, Target) and source is not None:
-            with self.cond:
-                if self.followed is None:
-                    self.followed = source
-                if source != self.followed:
-                    self.standby[source] += 1
-                    if msg.t_capture_ns > self.last_capture_ns and self.pending is None:
-                        self.pending = (msg, source, time.monotonic() + self.cfg.failover_grace_s)
-                        self.cond.notify_all()
-                    return False
+        with self.cond:
+            if self.followed is None:
+                self.followed = source
+            if source != self.followed:
+                self.standby[source] += 1
+                p = self.pending
+                if msg.t_capture_ns > self.last_capture_ns and (
+                        p is None or msg.t_capture_ns > p[0].t_capture_ns or p[0].t_capture_ns not in self.sample_times):
+                    # a newer standby target, or one for a real sample instead of an unmatched one
+                    self.pending = (msg, source, self.clock() + self.cfg.failover_grace_s)
+                    self.cond.notify_all()
+                return False
+            if msg.t_capture_ns <= self.last_capture_ns or msg.seq <= self.target_seq:
+                replay = True
+            else:
+                replay = False
                 self.pending = None
+                self.target_seq = msg.seq
+        if replay:
+            self._drop(key, f"replayed: seq {msg.seq}, t_capture_ns not after the last target's", source)
+            return False
+        self.put(msg)
+        return True
+
+    def _offer_sample(self, key: str, msg: GloveSample, source: str | None) -> bool:
+        with self.cond:
+            now = self.clock()
+            if source != self.sample_source:
+                if self.sample_seq >= 0 and now - self.t_sample_source < self.cfg.owner_timeout_s:
+                    foreign = True
+                else:  # the first glove publisher, or the followed one fell silent: this one takes over
+                    foreign = False
+                    if self.sample_seq >= 0:
+                        log.warning("%s: glove publisher %s silent, following %s", self.cfg.rig,
+                                    self.sample_source, source)
+                    self.sample_source, self.sample_seq = source, -1
+            else:
+                foreign = False
+            last_seq = self.sample_seq
+            # a replay: seq not after the last one, or a capture time before the last sample's
+            stale = not foreign and last_seq >= 0 and (msg.seq <= last_seq or (
+                self.sample is not None and msg.t_capture_ns < self.sample.t_capture_ns))
+            if not foreign and not stale:
+                self.sample_seq = msg.seq
+                self.t_sample_source = now
+                self.sample_times.append(msg.t_capture_ns)
+        if foreign:
+            self._drop(key, f"foreign glove: the rig's glove stream is {self.sample_source}'s", source)
+            return False
+        if stale:
+            self._drop(key, f"replayed: seq {msg.seq} after {last_seq}, or captured before the last sample", source)
+            return False
         self.put(msg)
         return True
 
@@ -184,11 +265,12 @@ class Inbox:
             msg, source, deadline = self.pending
             if msg.t_capture_ns <= self.last_capture_ns:
                 self.pending = None
-            elif now >= deadline or force:
+            elif (now >= deadline or force) and msg.t_capture_ns in self.sample_times:  # for a sample seen here
                 self.pending = None
                 self.switches.append((now, self.followed, source))
                 log.warning("%s: inference source %s silent, following %s", self.cfg.rig, self.followed, source)
                 self.followed = source
+                self.target_seq = msg.seq  # the new source's own seq
                 self.put(msg)
 
     def sample_behind(self) -> bool:
@@ -202,7 +284,7 @@ class Inbox:
 
     def put(self, msg: Target | GloveSample) -> None:
         with self.cond:
-            now = time.monotonic()
+            now = self.clock()
             if isinstance(msg, Target):
                 self.target, self.t_target, self.new_target = msg, now, True
                 self.last_capture_ns = max(self.last_capture_ns, msg.t_capture_ns)
@@ -346,16 +428,19 @@ def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Ca
     mode: Mode = "waiting"
     t_safe = -math.inf  # monotonic time of the last safe entry: resume only on data newer than it
     t_end = time.monotonic() + cfg.duration_s if cfg.duration_s else math.inf
-    t_capture = 0
+    t_capture = 0  # of the data the last command descends from; 0 until the first one
     state: DriverState | None = None
 
+    def stamp() -> int:  # never 0 on the wire: before any data, the time of the message itself
+        return t_capture or time.time_ns()
+
     def event(kind: str, **labels: str) -> None:
-        emit(Event(cfg.rig, 0, t_capture, kind, labels={k: str(v) for k, v in labels.items()}))
+        emit(Event(cfg.rig, 0, stamp(), kind, labels={k: str(v) for k, v in labels.items()}))
 
     def publish_state() -> None:
         nonlocal state
         state = driver.read()
-        emit(HandState(cfg.rig, 0, t_capture, state.t_read_ns, name, names, state.position, state.force_n,
+        emit(HandState(cfg.rig, 0, stamp(), state.t_read_ns, name, names, state.position, state.force_n,
                        state.status, state.error, safe_state=mode in ("safe", "estop", "waiting")))
         stats.states += 1
 
@@ -367,7 +452,7 @@ def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Ca
         ctl.reset_to(sp)
         mode = "estop" if kind == "estop" else "safe"
         stats.safe_entries += 1
-        emit(Command(cfg.rig, 0, t_capture, time.time_ns(), name, names, ctl.setpoint, p.force_ceiling_n,
+        emit(Command(cfg.rig, 0, stamp(), time.time_ns(), name, names, ctl.setpoint, p.force_ceiling_n,
                      safe=True, reason=reason))
         event(kind, reason=reason, safe_state=p.safe_state)
         log.warning("%s: %s -> safe state (%s)", cfg.rig, reason, p.safe_state)
@@ -425,7 +510,8 @@ def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Ca
                     # a hand that wears the glove and cannot read its own position (the remote sim hand):
                     # start from where the glove says it is, not from the safe state's set-point
                     ctl.reset_to(p.open_position + p.gamma_theta @ np.asarray(sample.angle_rad, np.float64))
-                event("info", reason="resumed on fresh data")
+                t_capture = (target.t_capture_ns if target is not None and needs_target else sample.t_capture_ns)
+                event("info", reason="resumed on fresh data")  # stamped with the fresh data's capture time
             if not fresh:
                 publish_state()
                 continue

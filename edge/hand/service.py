@@ -28,6 +28,7 @@ from edge.hand.profile import load_profile
 from protocol import codec, keys
 from protocol.errors import DecodeError
 from protocol.messages import Event, GloveSample, Message, Target
+from protocol.ownership import publisher_id
 from protocol.zenoh_args import open_session
 
 log = logging.getLogger("glh.hand")
@@ -82,23 +83,27 @@ def run(cfg: HandConfig, zargs: argparse.Namespace, stop: threading.Event | None
                 seq[key] += 1
                 pubs[key].put(codec.encode(msg, validate=False))  # built (validated) by the loop just now
 
-        def on(kind: type[Message]):
-            return lambda s: inbox.offer(str(s.key_expr), s.payload.to_bytes(), kind)
-
-        def on_target(s) -> None:  # attributed to the publishing session when it stamps (timestamping on)
-            ts = s.timestamp
-            inbox.offer(str(s.key_expr), s.payload.to_bytes(), Target, source=str(ts.get_id()) if ts else None)
+        def on(kind: type[Message]):  # attributed to the publishing session when it stamps (timestamping on)
+            def cb(s) -> None:
+                try:
+                    inbox.offer(str(s.key_expr), s.payload.to_bytes(), kind, source=publisher_id(s))
+                except Exception as e:  # noqa: BLE001 - a bug must not end the subscription; counted, logged
+                    inbox.dropped["internal error"] += 1
+                    inbox.warn("internal error", str(s.key_expr), f"{type(e).__name__}: {e}")
+            return cb
 
         def on_event(s) -> None:  # `glh sim world` hands the hand over at its takeover phase (POLICY_FROM_S)
             try:
                 ev = codec.decode(s.payload.to_bytes(), str(s.key_expr), Event)
-            except DecodeError:
+            except DecodeError as e:
+                inbox.rejects[("malformed event", str(s.key_expr), publisher_id(s) or "?")] += 1
+                inbox.warn("malformed event", f"{s.key_expr} (publisher {publisher_id(s) or '?'})", e.reason)
                 return
             if ev.kind == "phase" and ev.labels.get("takeover") == "true":
                 with inbox.cond:
                     inbox.resync = True
 
-        subs = [session.declare_subscriber(keys.target(rig), on_target),
+        subs = [session.declare_subscriber(keys.target(rig), on(Target)),
                 session.declare_subscriber(keys.event(rig), on_event),
                 session.declare_subscriber(keys.glove_sample(rig), on(GloveSample)),
                 session.declare_subscriber(keys.estop(rig), lambda s: inbox.trigger_estop(
@@ -122,6 +127,7 @@ def run(cfg: HandConfig, zargs: argparse.Namespace, stop: threading.Event | None
             for s in subs:
                 s.undeclare()
             quiet.set()
+            inbox.warn.flush()
             if attribution is not None:
                 attribution.close()
             token.undeclare()
@@ -146,6 +152,7 @@ def emit_safe(emit, ctl: HandController, driver: HandDriver, rig: str, profile: 
 def _status(cfg: HandConfig, inbox: Inbox, driver: HandDriver, st: LoopStats, quiet: threading.Event) -> None:
     t0 = time.monotonic()
     while not quiet.wait(cfg.status_every_s):
+        inbox.warn.flush()  # the counts of drops folded since the last line
         lat = np.array(st.latency_ms[-100:])
         print(f"hand {cfg.controller.rig} [{driver.name}] t={time.monotonic() - t0:5.1f}s "
               f"commands={st.commands} rx={dict(inbox.received)} dropped={dict(inbox.dropped)} "

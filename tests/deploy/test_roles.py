@@ -12,7 +12,7 @@ from deploy.faultproxy import FaultProxy
 from deploy.zenoh_roles import ROLES, role_config
 from edge.hand.controller import ControllerConfig, Inbox
 from protocol import codec, keys
-from protocol.messages import Target
+from protocol.messages import GloveSample, Target
 
 
 def test_every_shipped_role_checks_ok(capsys):
@@ -64,17 +64,28 @@ def test_faultproxy_delays_and_cuts():
 
 def _target(t):
     z = np.zeros((1, 25), np.float32)
-    return codec.encode(Target("r1", 0, t, t, "tk-stgn", z, z, 0.0))
+    return codec.encode(Target("r1", t, t, t, "tk-stgn", z, z, 0.0))  # seq = capture time: in order
+
+
+def _sample(seq, t):
+    s = GloveSample.example("r1", seq)
+    s.t_capture_ns = t
+    return codec.encode(s)
 
 
 def test_inbox_follows_one_source_and_fails_over():
-    ib = Inbox(ControllerConfig(rig="r1", failover_grace_s=0.02))
-    k = keys.target("r1")
+    ib = Inbox(ControllerConfig(rig="r1", failover_grace_s=0.02), clock_ns=lambda: 3)  # captures 1..3 are 'now'
+    k, ks = keys.target("r1"), keys.glove_sample("r1")
+    for t in (1, 2, 3):
+        assert ib.offer(ks, _sample(t, t), GloveSample, source="glove")
     assert ib.offer(k, _target(1), Target, source="A") and not ib.offer(k, _target(1), Target, source="B")
     assert not ib.offer(k, _target(2), Target, source="B")  # B first for sample 2: pending
     assert ib.offer(k, _target(2), Target, source="A")  # A in time: B's dropped
     ib.poll(time.monotonic() + 1)
     assert ib.followed == "A" and not ib.switches
+    ib.offer(k, _target(4), Target, source="B")  # for a glove sample this hand never received: never followed
+    ib.poll(time.monotonic() + 1, force=True)
+    assert ib.followed == "A"
     ib.offer(k, _target(3), Target, source="B")  # A is gone
     ib.poll(time.monotonic())
     assert ib.followed == "A"

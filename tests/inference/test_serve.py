@@ -26,19 +26,24 @@ from tests.helpers import free_port, unique_rig
 M = 4
 
 
-def _samples(rig, n, seed):
+def _samples(rig, n, seed, t0=None):
+    """n synthetic samples at 15 Hz from t0 (default: now, so they pass the service's clock-skew check)."""
     src = make_source(GloveConfig(rig=rig, seed=seed, raw=False, realtime=False))
+    t0 = time.time_ns() if t0 is None else t0
     out = []
     for k in range(n):
-        s = [m for m in src.step(1_700_000_000_000_000_000 + k * 66_666_667) if isinstance(m, GloveSample)][0]
+        s = [m for m in src.step(t0 + k * 66_666_667) if isinstance(m, GloveSample)][0]
         s.seq = k
         out.append(s)
     return out
 
 
+T0 = 1_700_000_000_000_000_000  # the samples' capture times start here: the bank's clock says 'now' is T0
+
+
 def test_window_bank_gaps_invalid_and_batching():
-    bank = WindowBank(M)
-    a, b = _samples("ra", 12, 1), _samples("rb", 12, 2)
+    bank = WindowBank(M, clock_ns=lambda: T0)
+    a, b = _samples("ra", 12, 1, T0), _samples("rb", 12, 2, T0)
     for s in a[:M]:
         bank.push(s)
     for s in b[:M - 1]:
@@ -50,12 +55,36 @@ def test_window_bank_gaps_invalid_and_batching():
     rigs, x, _, _ = bank.take(256)
     assert sorted(rigs) == ["ra", "rb"] and x.shape[0] == 2  # both rigs in one batch
     assert not bank.ready.is_set() and bank.take(256)[0] == []
-    bank.push(a[M + 2])  # seq gap: the window restarts
-    assert bank.stats.gaps == 1 and len(bank.rigs["ra"].samples) == 1
-    nan = _samples("rb", M + 1, 2)[M]
+    bank.push(a[M + 2])  # one sample lost: bridged by the mean of its neighbours, the window goes on
+    assert bank.stats.gaps == 1 and bank.stats.interpolated == 1 and bank.is_pending("ra")
+    _, x, _, _ = bank.take(256)
+    np.testing.assert_allclose(x[0, -2], 0.5 * (x[0, -3] + x[0, -1]), rtol=1e-6)
+    bank.push(a[M + 5])  # two lost: the window restarts
+    assert bank.stats.gaps == 2 and len(bank.rigs["ra"].samples) == 1
+    nan = _samples("rb", M + 1, 2, T0)[M]
     nan.kinematics_valid = False
-    bank.push(nan)
-    assert bank.stats.rejected == 1 and len(bank.rigs["rb"].samples) == 0
+    bank.push(nan)  # unusable: counted, the window untouched
+    assert bank.stats.rejected == 1 and len(bank.rigs["rb"].samples) == M
+
+
+def test_window_bank_one_owner_per_rig_and_time_sanity():
+    t = [0.0]
+    bank = WindowBank(M, clock_ns=lambda: T0, clock=lambda: t[0], owner_timeout_s=1.0)
+    a = _samples("ra", 10, 1, T0)
+    for s in a[:M]:
+        assert bank.push(s, "A")
+    rogue = _samples("ra", 3, 7, T0)
+    assert not bank.push(rogue[0], "B") and not bank.admit("ra", "B")  # a second glove on the rig: foreign
+    assert not bank.push(a[1], "A")  # seq backwards (a replay) from the owner: dropped, the window stays
+    future = _samples("ra", M + 1, 1, T0)[M]
+    future.t_capture_ns = T0 + 6_000_000_000
+    assert not bank.push(future, "A")  # beyond the 5 s skew window
+    assert bank.push(a[M], "A") and len(bank.rigs["ra"].samples) == M and bank.stats.gaps == 0
+    assert bank.stats.foreign == 1 and bank.stats.out_of_order == 1 and bank.stats.skewed == 1
+    assert bank.rejects[("foreign", "glh/ra/glove/sample", "B")] == 1
+    t[0] = 1.5  # the owner fell silent: another publisher may take the rig over, with a fresh window
+    assert bank.admit("ra", "B") and bank.push(rogue[1], "B") and len(bank.rigs["ra"].samples) == 1
+    assert not bank.admit("ra", "A")
 
 
 def test_targets_are_valid_wire_messages():
@@ -141,7 +170,7 @@ def test_two_rigs_over_zenoh(checkpoint):
                 pa.put(codec.encode(sa[i]))
             if j < len(sb):
                 if j == 20:
-                    pb.put(b"\x81\xa6schema\xa3bad")  # does not decode: counted, window reset
+                    pb.put(b"\x81\xa6schema\xa3bad")  # does not decode: counted; sample 20 is lost (bridged)
                 else:
                     pb.put(codec.encode(sb[j]))
                 j += 1
@@ -151,25 +180,22 @@ def test_two_rigs_over_zenoh(checkpoint):
         alive = {str(r.ok.key_expr) for r in s.liveliness().get(keys.alive("*", "infer"), timeout=5) if r.ok}
     assert {keys.alive(ra, "infer"), keys.alive(rb, "infer")} <= alive
     st = sv.result[0]
-    assert st.bank.gaps == 1 and st.bank.rejected == 1
-    for rig, samples in ((ra, sa), (rb, sb)):
+    assert st.bank.gaps == 2 and st.bank.interpolated == 2 and st.bank.rejected == 1
+    for rig, samples, lost in ((ra, sa, gap_at), (rb, sb, 20)):
         by_t = {s.t_capture_ns: i for i, s in enumerate(samples)}
+        xs = [np.stack([w.bone_length_m, w.angle_rad, w.angular_velocity_rad_s, w.force_n], -1) for w in samples]
+        xs[lost] = 0.5 * (xs[lost - 1] + xs[lost + 1])  # the service bridged the lost sample
         targets = got[rig]
         assert [t.seq for t in targets] == list(range(len(targets)))
         for t in targets:
             assert t.model == ck["model_id"] and t.angle_rad.shape == (3, 25)
             i = by_t[t.t_capture_ns]  # each target descends from one of this rig's own samples
-            window = [samples[k] for k in range(i - M + 1, i + 1)]
-            x = np.stack([np.stack([w.bone_length_m, w.angle_rad, w.angular_velocity_rad_s, w.force_n], -1)
-                          for w in window])[None]
-            th, fo, _ = ref(x)
+            th, fo, _ = ref(np.stack(xs[i - M + 1:i + 1])[None])
             np.testing.assert_allclose(t.angle_rad, np.clip(th[0], -np.pi, np.pi), atol=1e-5)
             np.testing.assert_allclose(t.force_n, np.clip(fo[0], 0, 30), atol=1e-4)
-    # after the gap (and after the bad payload) no target until M fresh samples
-    ta = {by for by in (sa_i for sa_i, s in enumerate(sa) if any(t.t_capture_ns == s.t_capture_ns for t in got[ra]))}
-    assert not ta & set(range(gap_at, gap_at + M)) and gap_at + M in ta
-    tb = {i for i, s in enumerate(sb) if any(t.t_capture_ns == s.t_capture_ns for t in got[rb])}
-    assert not tb & set(range(20, 20 + M)) and 20 + M in tb
+        # one lost sample (a skipped seq, a payload that does not decode) costs its own target only
+        have = {i for i, s in enumerate(samples) if any(t.t_capture_ns == s.t_capture_ns for t in targets)}
+        assert lost not in have and set(range(lost + 1, len(samples))) <= have, (rig, sorted(have))
 
 
 def test_a_burst_gets_one_target_per_full_window(tmp_path):
@@ -178,7 +204,6 @@ def test_a_burst_gets_one_target_per_full_window(tmp_path):
 
     ck = _checkpoint(tmp_path / "tk-stgn.pt")  # the default-sized TK-STGN: one eager forward outlasts the burst
     warm, rig = unique_rig("iw"), unique_rig("ib")
-    burst = _samples(rig, 60, 5)
     with serving(ck) as sv:
         got, cond = sv.got, sv.cond
         block = zenoh.CongestionControl.BLOCK
@@ -192,6 +217,7 @@ def test_a_burst_gets_one_target_per_full_window(tmp_path):
                     break
             assert time.monotonic() < deadline, "the service never answered"
         assert got[warm], "no target for 200 warm-up samples"
+        burst = _samples(rig, 60, 5)  # captured now (the service drops samples beyond its clock-skew window)
         for b in burst:  # back to back: far faster than one eager forward each
             pb.put(codec.encode(b))
         last = burst[-1].t_capture_ns

@@ -37,7 +37,7 @@ def _wait(pred, timeout, what):
 
 
 def test_inbox_requires_an_attributed_source():
-    ib = Inbox(ControllerConfig(rig="r1", require_source=True))
+    ib = Inbox(ControllerConfig(rig="r1", require_source=True), clock_ns=lambda: 5)  # the targets are stamped 5
     asked = []
     ib.on_unattributed = asked.append
     z = np.zeros((1, 25), np.float32)
