@@ -40,13 +40,13 @@ import threading
 import time
 from collections import Counter, deque
 from dataclasses import dataclass, field
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
 from inference.dataset import model_input
 from protocol import codec, keys
-from protocol.errors import DecodeError, GlhError, KeyExprError
+from protocol.errors import DecodeError, GlhError
 from protocol.messages import ANGLE_MAX_RAD, FORCE_MAX_N, GloveSample, Target
 from protocol.ownership import StreamOwner, publisher_id
 from protocol.ratelog import RateLimitedLog

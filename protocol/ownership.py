@@ -1,6 +1,7 @@
 """Who published a sample, and which publisher owns a stream: one owner per stream at a time.
 
-    python -c "from protocol.ownership import StreamOwner; o = StreamOwner(1.0, clock=lambda: 0.0); print(o.admit('r', 'A'), o.admit('r', 'B'))"
+    python -c "from protocol.ownership import StreamOwner; o = StreamOwner(1.0, clock=lambda: 0.0); \
+        o.accept('r', 'A'); print(o.admit('r', 'A'), o.admit('r', 'B'))"
 
 `publisher_id(sample)` is the Zenoh id of the session that published a sample
 (from its timestamp; None when the sample carries none: timestamping off).
@@ -17,7 +18,7 @@ The clock is injectable.
 from __future__ import annotations
 
 import time
-from typing import Callable
+from collections.abc import Callable
 
 
 def publisher_id(sample) -> str | None:

@@ -207,8 +207,8 @@ class Inbox:
             if source != self.followed:
                 self.standby[source] += 1
                 p = self.pending
-                if msg.t_capture_ns > self.last_capture_ns and (
-                        p is None or msg.t_capture_ns > p[0].t_capture_ns or p[0].t_capture_ns not in self.sample_times):
+                if msg.t_capture_ns > self.last_capture_ns and (p is None or msg.t_capture_ns > p[0].t_capture_ns
+                                                                 or p[0].t_capture_ns not in self.sample_times):
                     # a newer standby target, or one for a real sample instead of an unmatched one
                     self.pending = (msg, source, self.clock() + self.cfg.failover_grace_s)
                     self.cond.notify_all()

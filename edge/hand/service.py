@@ -143,7 +143,8 @@ def emit_safe(emit, ctl: HandController, driver: HandDriver, rig: str, profile: 
 
     sp = driver.last_setpoint if driver.last_setpoint is not None else ctl.profile.open_position
     try:
-        emit(Command(rig, 0, 0, time.time_ns(), profile, ctl.profile.actuator_names, sp,
+        now = time.time_ns()  # descends from no glove sample: stamped now (never 0: replay orders by it)
+        emit(Command(rig, 0, now, now, profile, ctl.profile.actuator_names, sp,
                      ctl.profile.force_ceiling_n, safe=True, reason=reason))
     except Exception as e:  # noqa: BLE001  # pragma: no cover - the session may already be gone
         log.debug("could not publish the final safe command: %s", e)
