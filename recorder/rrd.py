@@ -65,6 +65,8 @@ HAND3D_TARGET_ENTITY = "{rig}/hand3d/target"
 #: per-finger split of the 25-node series (the viewer's per-finger plots)
 FINGER_ENTITY = "{entity}/{finger}"
 PAD_RADIUS_M = 0.004
+#: pad colour scale: 0 N (blue) .. FORCE_MAX_N (red); grasp forces are ~1-9 N
+FORCE_MAX_N = 10.0
 PAD_RADIUS_PER_N = 0.0006
 WARN_EVERY = 1000
 
@@ -159,9 +161,9 @@ def route_of(key: str) -> tuple[str, str, str]:
     return (kind if kind in ROUTES else ""), k.rig, tail
 
 
-def force_colors(force_n: np.ndarray) -> np.ndarray:
-    """(N, 3) uint8: blue (0 N) -> red (20 N)."""
-    x = np.clip(force_n / 20.0, 0.0, 1.0)
+def force_colors(force_n: np.ndarray, force_max_n: float = FORCE_MAX_N) -> np.ndarray:
+    """(N, 3) uint8: blue (0 N) -> red (force_max_n)."""
+    x = np.clip(force_n / force_max_n, 0.0, 1.0)
     return np.stack([255 * x, 80 * (1 - x), 255 * (1 - x)], axis=-1).astype(np.uint8)
 
 

@@ -16,6 +16,7 @@ reads) on the recorder's two timelines, `capture_time` and `receive_time`.
 from __future__ import annotations
 
 import logging
+import threading
 from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -28,7 +29,7 @@ import rerun as rr
 from protocol.topology import FINGERS, NODE_INDEX, NODE_NAMES
 from recorder.read import Recording
 from recorder.rrd import (CAPTURE_TIMELINE, FINGER_ENTITY, HAND3D_MEASURED_ENTITY, HAND3D_TARGET_ENTITY,
-                          PAD_RADIUS_M, PAD_RADIUS_PER_N, RECEIVE_TIMELINE, ROUTES, UNKNOWN_ENTITY, Column,
+                          FORCE_MAX_N, PAD_RADIUS_M, PAD_RADIUS_PER_N, RECEIVE_TIMELINE, ROUTES, UNKNOWN_ENTITY, Column,
                           force_colors, raw_text, route_of)
 from viewer.columns import decode_batch
 from viewer.hand3d import forward
@@ -81,8 +82,9 @@ def _row(batch: SimpleNamespace, j: int) -> SimpleNamespace:
 class Converter:
     """Sends batches of one key's payloads to a RecordingStream; see the module docstring."""
 
-    def __init__(self, rec: rr.RecordingStream):
+    def __init__(self, rec: rr.RecordingStream, force_max_n: float = FORCE_MAX_N):
         self.rec = rec
+        self.force_max_n = force_max_n
         self.stats = Stats()
         self._static: set[str] = set()
         self._skeleton: dict[str, tuple[np.ndarray, str]] = {}  # rig -> (bone lengths (25,), side)
@@ -169,7 +171,8 @@ class Converter:
         n = len(angle)
         pads, strips = forward(bones, angle, side)  # (N, 25, 3), [(N, L, 3)]
         f = np.asarray(force, np.float32)
-        colors = np.concatenate([force_colors(f.ravel()), np.full((f.size, 1), alpha, np.uint8)], axis=1)
+        colors = np.concatenate([force_colors(f.ravel(), self.force_max_n), np.full((f.size, 1), alpha, np.uint8)],
+                                axis=1)
         self._once(f"{base}/pads", rr.Points3D.from_fields(labels=list(NODE_NAMES), show_labels=False))
         self._send(f"{base}/pads", times, rr.Points3D.columns(
             positions=pads.reshape(-1, 3), radii=(PAD_RADIUS_M + PAD_RADIUS_PER_N * f).ravel(),
@@ -194,8 +197,11 @@ class Converter:
 ORDER = {"glove/sample": 0}
 
 
-def convert(recording: Recording, rec: rr.RecordingStream, episode: int | None = None) -> Converter:
-    """Send a recording (or one episode of it: capture time in [t_start, t_end)) to `rec`."""
+def convert(recording: Recording, rec: rr.RecordingStream, episode: int | None = None,
+            stop: threading.Event | None = None, **style: Any) -> Converter:
+    """Send a recording (or one episode of it: capture time in [t_start, t_end)) to `rec`; returns early,
+    with what was sent so far, once `stop` is set."""
+    stop = stop or threading.Event()
     t0 = t1 = c0 = c1 = None
     if episode is not None:
         eps = recording.episodes()
@@ -206,17 +212,21 @@ def convert(recording: Recording, rec: rr.RecordingStream, episode: int | None =
         t0 = info.log_start_ns
         t1 = None if info.log_end_ns is None else info.log_end_ns + 1_000_000_000
     by_key: dict[str, tuple[list[bytes], list[int]]] = defaultdict(lambda: ([], []))
-    for key, log_ns, pub_ns, data in recording.raw_messages("**", t0, t1):
+    for i, (key, log_ns, pub_ns, data) in enumerate(recording.raw_messages("**", t0, t1)):
+        if i % 1000 == 0 and stop.is_set():
+            break
         if c0 is not None and (pub_ns < c0 or (c1 is not None and pub_ns >= c1)):
             continue
         payloads, times = by_key[key]
         payloads.append(data)
         times.append(log_ns)
-    conv = Converter(rec)
+    conv = Converter(rec, **style)
     for key in sorted(by_key, key=lambda k: (ORDER.get(route_of(k)[0], 1), k)):
         payloads, times = by_key[key]
         receive = np.array(times, np.int64)
         for s in range(0, len(payloads), SEND_ROWS):
+            if stop.is_set():
+                return conv
             conv.add(key, payloads[s:s + SEND_ROWS], receive[s:s + SEND_ROWS])
     if conv.stats.skipped:
         log.warning("left out %d undecodable payload(s): %s", sum(conv.stats.skipped.values()),

@@ -15,6 +15,7 @@ import logging
 import threading
 import time
 from collections import defaultdict, deque
+from typing import Any
 
 import numpy as np
 import rerun as rr
@@ -28,11 +29,11 @@ FLUSH_S = 0.1
 
 
 def run_live(rec: rr.RecordingStream, zargs: argparse.Namespace, rig: str = "*", duration_s: float | None = None,
-             stop: threading.Event | None = None, flush_s: float = FLUSH_S) -> Converter:
+             stop: threading.Event | None = None, flush_s: float = FLUSH_S, **style: Any) -> Converter:
     """Stream `glh/<rig>/**` into `rec` until `stop`, or for `duration_s`."""
     stop = stop or threading.Event()
     inbox: deque[tuple[str, bytes, int]] = deque()
-    conv = Converter(rec)
+    conv = Converter(rec, **style)
     shown: set[str] = set()
     t_end = None if duration_s is None else time.monotonic() + duration_s
     with open_session(zargs) as session:
