@@ -26,6 +26,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from protocol.errors import RoleError
+
 ROLES_DIR = Path(__file__).with_name("roles")
 INSTALL_ZENOH = "/etc/glh/zenoh"
 GLH_BIN = "/opt/glh/.venv/bin/glh"
@@ -54,10 +56,6 @@ class Role:
 
     def argv(self, p: Process, zenoh_path: str | None = None) -> list[str]:
         return [p.command, *p.args, "--zenoh-config", zenoh_path or f"{INSTALL_ZENOH}/{self.role}.json5"]
-
-
-class RoleError(Exception):
-    pass
 
 
 def role_path(name: str) -> Path:

@@ -31,14 +31,10 @@ from typing import Any
 import torch
 
 from inference.model import MODEL_VERSION, GraspModel, TKSTGNConfig, build_model
-from protocol.errors import ConfigError
+from protocol.errors import CheckpointError, ConfigError
 
 FORMAT = "glh.checkpoint"
 FORMAT_VERSION = 1
-
-
-class CheckpointError(ConfigError):
-    """A checkpoint file is unreadable, not a glh checkpoint, or from another model version."""
 
 
 def file_sha256(path: Path, chunk: int = 1 << 20) -> str:

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from protocol.errors import ConfigError, GlhError
+from protocol.errors import DatasetError, GlhError
 from protocol.topology import NUM_NODES
 
 STEADY_TOLERANCE = 0.05  # ±5 % of the variation range
@@ -38,10 +38,6 @@ STEADY_FRACTION = 0.8  # more than 80 % of the forces
 # (bone length of one demonstrator, an untouched pad) must not blow up on new data
 STD_FLOOR = np.array([0.005, 0.01, 0.05, 0.05], np.float32)
 DELTA_STD_FLOOR = np.array([0.002, 0.02], np.float32)  # Δθ rad, Δh N
-
-
-class DatasetError(ConfigError):
-    """Recordings that yield no usable episodes or windows (the message says why)."""
 
 
 @dataclass

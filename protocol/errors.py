@@ -1,13 +1,23 @@
-"""The one exception tree of glh.
+"""The one exception tree of glh: every error glh raises on purpose derives from GlhError.
 
     GlhError                      anything glh raises on purpose
     ├── DecodeError               a message failed to decode or validate (names key + reason)
-    ├── KeyExprError              a key expression or rig name is malformed
-    ├── ConfigError               a config/profile/calibration file is invalid (names file + field)
+    ├── KeyExprError              a key expression or rig name is malformed            (also ValueError)
+    ├── ConfigError               a config/profile/calibration file is invalid (names file + field; also ValueError)
+    │   ├── RoleError             a deployment role file or its users file is invalid
+    │   ├── DatasetError          recordings that yield no usable episodes or windows
+    │   └── CheckpointError       a checkpoint is unreadable, foreign or from another model version
     ├── SourceError               a glove source cannot start or lost its device
     │   └── FrameError            one raw frame (BVH packet, serial frame) is malformed
     ├── DriverError               a hand driver failed to talk to its hand
-    └── SimulationError           the physics blew up (NaN / runaway state)
+    ├── SimulationError           the physics blew up (NaN / runaway state)
+    ├── RecorderError             the recorder cannot write its files (names the file)
+    └── RecordingError            a recording cannot be read (missing, not MCAP, unknown episode)
+
+The classes live here, below every package, so any layer can raise or catch any of them; the
+modules that raise them also export them (`inference.checkpoint.CheckpointError`, ...). A command
+catches GlhError at its top, prints the one-line message and exits 2; anything else is a bug and
+keeps its traceback. Add a new error here, under the closest parent, rather than in a module.
 
     python -c "from protocol.errors import DecodeError; raise DecodeError('glh/r1/target', 'bad version')"
 """
@@ -50,3 +60,23 @@ class DriverError(GlhError):
 
 class SimulationError(GlhError):
     """The physics blew up (NaN / runaway state); names the scene and the simulated time."""
+
+
+class RoleError(ConfigError):
+    """A deployment role file (deploy/roles/*.toml) or its users file is missing or invalid; names the file."""
+
+
+class DatasetError(ConfigError):
+    """Recordings that yield no usable episodes or windows (the message says why)."""
+
+
+class CheckpointError(ConfigError):
+    """A checkpoint file is unreadable, not a glh checkpoint, or from another model version."""
+
+
+class RecorderError(GlhError):
+    """The recorder cannot write its files (unwritable directory, disk full); the message says which file."""
+
+
+class RecordingError(GlhError):
+    """A recording cannot be read (missing, not MCAP, unknown episode); the message names the file."""

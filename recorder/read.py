@@ -39,7 +39,7 @@ from mcap.records import Channel, Message as McapMessage, Metadata
 from mcap.stream_reader import StreamReader
 
 from protocol import codec
-from protocol.errors import DecodeError, GlhError
+from protocol.errors import DecodeError, RecordingError
 from protocol.messages import Command, Event, GloveSample, HandState, Message, Target
 from protocol.topology import NUM_NODES
 from recorder.episodes import METADATA_NAME as EPISODES_METADATA
@@ -52,10 +52,6 @@ RECOVERED_SUFFIX = ".recovered.mcap"
 SEEK_SLACK_NS = 5_000_000_000
 
 __all__ = ["Recording", "RecordingError", "EpisodeInfo", "EpisodeArrays", "key_matches"]
-
-
-class RecordingError(GlhError):
-    """A recording cannot be read (missing, not MCAP, unknown episode); the message names the file."""
 
 
 @lru_cache(maxsize=256)

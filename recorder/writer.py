@@ -48,7 +48,7 @@ import msgpack
 from mcap.writer import CompressionType, Writer
 
 from protocol import codec, keys
-from protocol.errors import DecodeError, GlhError, KeyExprError
+from protocol.errors import DecodeError, KeyExprError, RecorderError
 from protocol.messages import BY_SCHEMA, Event, Message
 from recorder.episodes import METADATA_NAME as EPISODES_METADATA
 from recorder.episodes import EpisodeTracker
@@ -64,10 +64,6 @@ STATS_METADATA = "glh.recorder"
 PROFILE = "glh"
 #: rig used on recorder events about keys whose rig cannot be parsed
 UNKNOWN_RIG = "unknown"
-
-
-class RecorderError(GlhError):
-    """The recorder cannot write its files (unwritable directory, disk full); the message says which file."""
 
 
 def software_version() -> str:
