@@ -60,6 +60,7 @@ POLICIES: tuple[str, ...] = get_args(Policy)
 #: models whose targets the controller accepts by default (inference model names; extend with --accept-model)
 DEFAULT_MODELS: tuple[str, ...] = ("tk-stgn", "t-gcn", "k-gcn", "tk-gcn", "act", "modified-act", "replay",
                                    "synthetic")
+STANDBY_READ_S = 0.005  # a standby source's targets are decoded at most this often (it sends one per period)
 _MODEL_ID_SUFFIX = re.compile(r"-[0-9a-f]{12}$")  # inference publishes '<model>-<12 hex of the weights>'
 
 
@@ -116,6 +117,8 @@ class Inbox:
     other than the one followed (`sample_source`: the first valid one; another takes over only after
     `owner_timeout_s` of silence) is dropped and counted, by reason in `dropped` and by (reason, key,
     publisher) in `rejects`, with one rate-limited log line per reason, key and publisher per second.
+    Targets of a source other than the followed one are counted ('standby' in `rejects`) and read at most
+    once per STANDBY_READ_S each; with `require_source`, targets of unattributed sources are dropped unread.
     `clock_ns` (wall clock, for the skew check) and `clock` (monotonic, arrival times) are injectable.
     """
 
@@ -152,6 +155,7 @@ class Inbox:
         self.attributed: frozenset[str] = frozenset()
         self.on_unattributed: Callable[[str | None], None] | None = None
         self.unattributed: Counter[str] = Counter()  # publisher (or '?') -> targets dropped
+        self._standby_next: dict[str | None, float] = {}  # standby source -> clock() from which it is read again
 
     def _drop(self, key: str, reason: str, source: str | None = None) -> None:
         what = reason.split(":")[0]
@@ -176,6 +180,17 @@ class Inbox:
         only when the followed source has not delivered that sample within failover_grace_s (see poll()), and
         only for a glove sample this hand has received from its glove: the switch to a standby inference host.
         """
+        # first what a dictionary look-up can tell: a flood from anyone but the followed sources costs ~1 µs each
+        if kind is GloveSample and self._foreign_sample(source):
+            self._drop(key, f"foreign glove: the rig's glove stream is {self.sample_source}'s", source)
+            return False
+        if kind is Target:
+            if self.cfg.require_source and (source is None or source not in self.attributed):
+                return self._unattributed(key, source)
+            if self._standby_unread(source):
+                self.standby[source] += 1
+                self.rejects[("standby", key, source or "?")] += 1
+                return False
         try:
             msg = codec.decode(payload, key, expect=kind)
         except DecodeError as e:
@@ -188,15 +203,6 @@ class Inbox:
             return False
         if isinstance(msg, GloveSample):
             return self._offer_sample(key, msg, source)
-        if self.cfg.require_source and (source is None or source not in self.attributed):
-            who = source or "?"
-            self.unattributed[who] += 1
-            self.dropped["unattributed"] += 1
-            self.rejects[("unattributed", key, who)] += 1
-            self.warn("unattributed", f"{key} (publisher {who})", "holds no inference token")
-            if self.on_unattributed is not None:
-                self.on_unattributed(source)
-            return False
         if self.cfg.accept_models and msg.model not in self.cfg.accept_models \
                 and model_family(msg.model) not in self.cfg.accept_models:
             self._drop(key, f"unknown model: {msg.model!r} (accepted: {', '.join(self.cfg.accept_models)})", source)
@@ -206,6 +212,7 @@ class Inbox:
                 self.followed = source
             if source != self.followed:
                 self.standby[source] += 1
+                self.rejects[("standby", key, source or "?")] += 1
                 p = self.pending
                 if msg.t_capture_ns > self.last_capture_ns and (p is None or msg.t_capture_ns > p[0].t_capture_ns
                                                                  or p[0].t_capture_ns not in self.sample_times):
@@ -224,6 +231,34 @@ class Inbox:
             return False
         self.put(msg)
         return True
+
+    def _unattributed(self, key: str, source: str | None) -> bool:
+        who = source or "?"
+        self.unattributed[who] += 1
+        self.dropped["unattributed"] += 1
+        self.rejects[("unattributed", key, who)] += 1
+        self.warn("unattributed", f"{key} (publisher {who})", "holds no inference token")
+        if self.on_unattributed is not None:
+            self.on_unattributed(source)
+        return False
+
+    def _foreign_sample(self, source: str | None) -> bool:
+        """A sample of a glove publisher other than the followed one, which is alive."""
+        return (source != self.sample_source and self.sample_seq >= 0
+                and self.clock() - self.t_sample_source < self.cfg.owner_timeout_s)
+
+    def _standby_unread(self, source: str | None) -> bool:
+        """A target of a source other than the followed one is read (decoded) once per STANDBY_READ_S at most:
+        a standby inference host sends one per period, a flood of them is counted ('standby') unread."""
+        if self.followed is None or source == self.followed:
+            return False
+        now = self.clock()
+        if now < self._standby_next.get(source, -math.inf):
+            return True
+        if len(self._standby_next) > 256:  # many sources: forget them all (each is read once more)
+            self._standby_next.clear()
+        self._standby_next[source] = now + STANDBY_READ_S
+        return False
 
     def _offer_sample(self, key: str, msg: GloveSample, source: str | None) -> bool:
         with self.cond:

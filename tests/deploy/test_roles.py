@@ -74,23 +74,30 @@ def _sample(seq, t):
 
 
 def test_inbox_follows_one_source_and_fails_over():
-    ib = Inbox(ControllerConfig(rig="r1", failover_grace_s=0.02), clock_ns=lambda: 3)  # captures 1..3 are 'now'
+    now = [0.0]  # the inbox's monotonic clock: each offer 10 ms after the last
+    ib = Inbox(ControllerConfig(rig="r1", failover_grace_s=0.02), clock_ns=lambda: 3, clock=lambda: now[0])
+
+    def offer(k, payload, kind, source):
+        now[0] += 0.01
+        return ib.offer(k, payload, kind, source=source)
+
     k, ks = keys.target("r1"), keys.glove_sample("r1")
-    for t in (1, 2, 3):
-        assert ib.offer(ks, _sample(t, t), GloveSample, source="glove")
-    assert ib.offer(k, _target(1), Target, source="A") and not ib.offer(k, _target(1), Target, source="B")
-    assert not ib.offer(k, _target(2), Target, source="B")  # B first for sample 2: pending
-    assert ib.offer(k, _target(2), Target, source="A")  # A in time: B's dropped
-    ib.poll(time.monotonic() + 1)
+    for t in (1, 2, 3):  # captures 1..3 are 'now' for the skew check
+        assert offer(ks, _sample(t, t), GloveSample, "glove")
+    assert offer(k, _target(1), Target, "A") and not offer(k, _target(1), Target, "B")
+    assert not offer(k, _target(2), Target, "B")  # B first for sample 2: pending
+    assert offer(k, _target(2), Target, "A")  # A in time: B's dropped
+    ib.poll(now[0] + 1)
     assert ib.followed == "A" and not ib.switches
-    ib.offer(k, _target(4), Target, source="B")  # for a glove sample this hand never received: never followed
-    ib.poll(time.monotonic() + 1, force=True)
+    offer(k, _target(4), Target, "B")  # for a glove sample this hand never received: never followed
+    ib.poll(now[0] + 1, force=True)
     assert ib.followed == "A"
-    ib.offer(k, _target(3), Target, source="B")  # A is gone
-    ib.poll(time.monotonic())
+    offer(k, _target(3), Target, "B")  # A is gone
+    ib.poll(now[0])
     assert ib.followed == "A"
-    ib.poll(time.monotonic() + 0.05)
+    ib.poll(now[0] + 0.05)
     assert ib.followed == "B" and ib.target.t_capture_ns == 3 and len(ib.switches) == 1
+    assert ib.standby["B"] == 4
 
 
 def test_faultproxy_udp_drop_block_and_control(tmp_path):

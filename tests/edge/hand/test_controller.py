@@ -241,3 +241,47 @@ def test_a_target_that_beats_its_own_glove_sample_is_stepped_with_that_sample():
         want[name] = ref.step(t1, s, None)[0]
     assert not np.allclose(want["own sample"], want["sample before"])
     np.testing.assert_allclose(loop.commands[0].setpoint, want["own sample"])
+
+
+def test_only_valid_input_from_the_followed_sources_moves_the_watchdog():
+    """Garbage, replays, far-future stamps and foreign publishers are counted per publisher; none of them
+    touches t_target / t_sample (the watchdog's inputs) or the followed source."""
+    now_ns, mono = [10**18], [100.0]
+    ib = Inbox(ControllerConfig(rig="r"), clock_ns=lambda: now_ns[0], clock=lambda: mono[0])
+    ks, kt = "glh/r/glove/sample", "glh/r/target"
+
+    def s(seq, dt_ns=0):
+        g = sample("r")
+        g.seq, g.t_capture_ns = seq, now_ns[0] + dt_ns
+        return codec.encode(g)
+
+    def t(seq, dt_ns=0):
+        x = target()
+        x.seq, x.t_capture_ns = seq, now_ns[0] + dt_ns
+        return codec.encode(x)
+
+    assert ib.offer(ks, s(0), GloveSample, "glove") and ib.offer(kt, t(0), Target, "infer")
+    t_sample, t_target = ib.t_sample, ib.t_target
+    mono[0] += 0.01
+    bad = [(ks, s(1), GloveSample, "rogue-glove"),  # a second glove on the rig
+           (ks, s(0), GloveSample, "glove"),  # a replay of the followed glove's sample
+           (ks, s(5, 6 * 10**9), GloveSample, "glove"),  # 6 s in the future
+           (ks, b"\x81\xa6schema\x91\x01", GloveSample, "glove"),  # {"schema": [1]}
+           (kt, t(0), Target, "infer"),  # a replayed target
+           (kt, t(7, 10**17), Target, "infer"),  # far future
+           (kt, t(8, -6 * 10**9), Target, "infer"),  # 6 s in the past
+           (kt, b"\xc1" * 40, Target, "infer")]
+    for key, payload, kind, src in bad:
+        assert not ib.offer(key, payload, kind, src), (key, src)
+    for i in range(1000):  # a flood from a foreign target source: one read, the rest counted unread
+        assert not ib.offer(kt, t(100 + i, 10**17) if i % 2 else b"\x00" * 30, Target, "rogue")
+    assert (ib.t_sample, ib.t_target) == (t_sample, t_target) and ib.followed == "infer"
+    assert ib.last_capture_ns == now_ns[0] and ib.pending is None
+    assert ib.dropped == {"foreign glove": 1, "replayed": 2, "clock skew": 3, "malformed": 3}  # 1 of them rogue's
+    assert sum(n for (_r, _k, who), n in ib.rejects.items() if who == "rogue") == 1000
+    assert ib.rejects[("standby", kt, "rogue")] == 999 and ib.rejects[("malformed", kt, "rogue")] == 1
+    assert ib.rejects[("foreign glove", ks, "rogue-glove")] == 1
+    mono[0] += 0.01
+    now_ns[0] += 66_666_667  # the next glove sample and its target: kept
+    assert ib.offer(ks, s(1), GloveSample, "glove") and ib.offer(kt, t(1), Target, "infer")
+    assert ib.t_sample > t_sample and ib.t_target > t_target
