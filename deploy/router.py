@@ -16,7 +16,8 @@ import threading
 import zenoh
 
 from protocol.shutdown import stop_on_signals
-from protocol.zenoh_args import DEFAULT_ENDPOINT, add_zenoh_args, open_session, zenoh_config_from_args
+from protocol.errors import GlhError
+from protocol.zenoh_args import add_zenoh_args, default_endpoint, open_session, zenoh_config_from_args, zenoh_error_line
 
 
 def run(zargs: argparse.Namespace, stop: threading.Event, duration_s: float | None = None,
@@ -25,7 +26,7 @@ def run(zargs: argparse.Namespace, stop: threading.Event, duration_s: float | No
         try:  # what the session was really told (a --zenoh-config file's endpoints, or the flags)
             endpoints = json.loads(zenoh_config_from_args(zargs, router=True).get_json("listen/endpoints"))
         except Exception:  # noqa: BLE001 - only the banner depends on it
-            endpoints = zargs.listen or [DEFAULT_ENDPOINT]
+            endpoints = zargs.listen or [default_endpoint()]
         if isinstance(endpoints, dict):  # per-mode form: {"router": [...], ...}
             endpoints = endpoints.get("router") or [str(endpoints)]
         print(f"glh router {session.info.zid()} listening on {', '.join(endpoints)}", file=sys.stderr, flush=True)
@@ -43,7 +44,9 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     try:
         run(a, stop_on_signals(), a.duration)
-    except zenoh.ZError as e:  # e.g. when the port is taken
-        print(f"glh router: cannot start: {e} (is another router already listening there?)", file=sys.stderr)
+    except (GlhError, zenoh.ZError) as e:  # a bad flag, or zenoh refused (e.g. the port is taken)
+        hint = " (is another router already listening there? choose another with --listen)" \
+            if "already in use" in str(e) else ""
+        print(f"glh router: cannot start: {zenoh_error_line(e)}{hint}", file=sys.stderr)
         return 2
     return 0

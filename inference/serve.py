@@ -459,7 +459,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = InferConfig(checkpoint=args.checkpoint, device=args.device, backend=args.backend, threads=args.threads,
                           max_batch=args.max_batch, rig_timeout_s=args.rig_timeout, duration_s=args.duration,
                           max_skew_s=args.max_clock_skew, owner_timeout_s=args.owner_timeout)
-        st = run(cfg, args, stop=stop_on_signals())
+        st = run(cfg, args, stop=stop_on_signals(interrupt_startup=True))  # model build: interruptible
     except (GlhError, RuntimeError) as e:
         print(f"glh infer: {e}", file=sys.stderr)
         return 2

@@ -1,17 +1,43 @@
-"""The Zenoh flags every glh process takes, and the embedded default.
+"""The Zenoh flags every glh process takes, the embedded default, and an interruptible session open.
 
     glh glove --source synthetic                                   # embedded default
     glh glove --source synthetic --mode client --connect tcp/10.0.0.2:7447
     glh router --listen tcp/0.0.0.0:7447
 
 Embedded default (no flags): a peer that connects to the local router endpoint
-`tcp/127.0.0.1:7447` (where `glh router` and `glh up` listen) and keeps
-retrying until it is there; peers on one machine also find each other by
-multicast scouting, so two processes work even before a router starts.
-`--mode client` waits (retrying) until a router answers.
+`tcp/127.0.0.1:7447` (where `glh router` and `glh up` listen; the environment
+variable GLH_ZENOH_ENDPOINT names another, as the tests do), retrying in the
+background until it is there, and that listens on `tcp/127.0.0.1:0` as well as
+on Zenoh's own default (`tcp/[::]:0`, every interface).
+
+Why peers with a loopback listener rather than clients of the router: peers
+keep the direct process-to-process path (the router tells each peer where the
+others listen and they connect to each other, which is what keeps glove →
+command latency low) and two peers on one machine also find each other by
+multicast scouting before any router starts. But Zenoh expands `tcp/[::]:0`
+to the addresses of the host's network interfaces without loopback, so on a
+host whose only interface is loopback (an offline robot PC, a container with
+no network) a peer had no address to give, the router told the others
+nothing usable, and two peers connected only through the router exchanged
+nothing. The extra `tcp/127.0.0.1:0` listener is an address every host has;
+the `[::]` one stays so peers on different hosts can still reach each other
+directly. Measured with a router and two peers (80 puts at 10 Hz): in a
+loopback-only network namespace 0 received with Zenoh's default, 79–80 with
+the loopback listener (also with IPv6 disabled) and 80 in client mode; on a
+normal host 79–80 in every variant. A peer on another host that learns a
+`127.0.0.1` address simply fails to connect to it and goes through the router.
+
+Timestamping is on in every mode: each sample then carries the publishing
+session's own Zenoh id, so the recorder counts `seq` per publisher (the world,
+the hand and the glove all publish events of one rig) and the hand knows which
+source it follows, with or without a router in between.
+
+`--mode client` connects only to the router and waits until one answers;
+`open_session` waits in a worker thread so Ctrl-C / SIGTERM (and a service's
+`--duration`) still end the process while no router is reachable.
 A `--zenoh-config FILE` (JSON5) is loaded first; the flags given then override
 it (mode, listen and connect endpoints of the file stay unless a flag names
-them: deploy/roles/zenoh/*.json5 carry TLS, auth and access control).
+them: the role configs in deploy/roles/zenoh/ carry TLS, auth and access control).
 """
 
 from __future__ import annotations
@@ -19,15 +45,41 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
+import re
+import threading
+import time
+from pathlib import Path
 from typing import TYPE_CHECKING, Literal
+
+from protocol import shutdown
+from protocol.errors import ConfigError, GlhError
 
 if TYPE_CHECKING:  # zenoh is imported only when a session is really wanted
     import zenoh
 
 log = logging.getLogger(__name__)
 
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_PORT = 7447
+DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+ENDPOINT_ENV = "GLH_ZENOH_ENDPOINT"  # overrides DEFAULT_ENDPOINT (the tests use their own port through it)
+#: what a peer listens on by default: Zenoh's own default plus loopback (see the module docstring)
+PEER_LISTEN = ["tcp/[::]:0", "tcp/127.0.0.1:0"]
 Mode = Literal["peer", "client", "router"]
+WAIT_NOTICE_S = 2.0  # say once that we are waiting for a router after this long
+
+
+def default_endpoint() -> str:
+    """The local router endpoint: $GLH_ZENOH_ENDPOINT, else tcp/127.0.0.1:7447."""
+    return os.environ.get(ENDPOINT_ENV) or DEFAULT_ENDPOINT
+
+
+class SessionError(GlhError):
+    """The Zenoh session cannot be opened (a port in use, an endpoint no link supports, a timeout)."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """The stop event (Ctrl-C / SIGTERM) fired while the session was still opening."""
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser, router: bool = False) -> None:
@@ -36,20 +88,55 @@ def add_zenoh_args(parser: argparse.ArgumentParser, router: bool = False) -> Non
     g.add_argument("--mode", choices=("peer", "client", "router"), default=None,
                    help=f"zenoh mode (default: the --zenoh-config file's, else {'router' if router else 'peer'})")
     g.add_argument("--connect", action="append", metavar="ENDPOINT", default=None,
-                   help=f"endpoint to connect to, repeatable (default: {'none' if router else DEFAULT_ENDPOINT})")
+                   help=f"endpoint to connect to, repeatable (default: {'none' if router else default_endpoint()})")
     g.add_argument("--listen", action="append", metavar="ENDPOINT", default=None,
-                   help="endpoint to listen on, repeatable "
-                        f"(default: {DEFAULT_ENDPOINT if router else 'zenoh default'})")
+                   help="endpoint to listen on, repeatable (default: "
+                        + (default_endpoint() if router else f"peers {' and '.join(PEER_LISTEN)}, clients none") + ")")
     g.add_argument("--zenoh-config", metavar="FILE", default=None, help="zenoh JSON5 config file, loaded first")
     g.add_argument("--no-multicast", action="store_true", help="disable multicast scouting (isolated tests, routers)")
 
 
+def zenoh_error_line(e: BaseException) -> str:
+    """Zenoh's message on one line, without the Rust source locations it appends."""
+    text = re.sub(r" at /\S+\.rs:\d+\.?", "", str(e))
+    where, what = re.search(r"--> (\d+):(\d+)", text), re.search(r"^\s*= (.+)$", text, re.M)
+    if where and what:  # a JSON5 parse error drawn as a multi-line picture
+        text = f"line {where[1]}, column {where[2]}: {what[1]}"
+    text = re.sub(r"\s+", " ", text).strip()
+    return text[:300] or type(e).__name__
+
+
+def _load_file(path: str) -> zenoh.Config:
+    import zenoh
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"--zenoh-config {path}: no such file (role configs: deploy/roles/zenoh/*.json5; "
+                          f"`glh deploy render` writes them)")
+    try:
+        return zenoh.Config.from_file(str(p))
+    except zenoh.ZError as e:
+        raise ConfigError(f"--zenoh-config {path}: not a valid Zenoh JSON5 config: {zenoh_error_line(e)}") from None
+
+
+def _insert_endpoints(conf: zenoh.Config, key: str, flag: str, endpoints: list[str]) -> None:
+    import zenoh
+
+    for ep in endpoints:  # one at a time, so the error names the bad one
+        try:
+            zenoh.Config().insert_json5(key, json.dumps([ep]))
+        except zenoh.ZError:
+            raise ConfigError(f"{flag} {ep!r}: not a Zenoh endpoint; use PROTOCOL/ADDRESS:PORT, "
+                              f"e.g. {DEFAULT_ENDPOINT}") from None
+    conf.insert_json5(key, json.dumps(endpoints))
+
+
 def zenoh_config_from_args(args: argparse.Namespace, router: bool = False) -> zenoh.Config:
-    """Build a zenoh.Config from the parsed flags (see module docstring for the default)."""
+    """Build a zenoh.Config from the parsed flags (see the module docstring); ConfigError names the bad flag."""
     import zenoh
 
     from_file = bool(getattr(args, "zenoh_config", None))
-    conf = zenoh.Config.from_file(args.zenoh_config) if from_file else zenoh.Config()
+    conf = _load_file(args.zenoh_config) if from_file else zenoh.Config()
     mode: str = getattr(args, "mode", None) or (json.loads(conf.get_json("mode")) if from_file else None) \
         or ("router" if router else "peer")
     connect = getattr(args, "connect", None)
@@ -57,41 +144,105 @@ def zenoh_config_from_args(args: argparse.Namespace, router: bool = False) -> ze
     conf.insert_json5("mode", json.dumps(mode))
     if mode == "router":
         if listen or not from_file:
-            conf.insert_json5("listen/endpoints", json.dumps(listen or [DEFAULT_ENDPOINT]))
+            _insert_endpoints(conf, "listen/endpoints", "--listen", listen or [default_endpoint()])
         if connect:
-            conf.insert_json5("connect/endpoints", json.dumps(connect))
+            _insert_endpoints(conf, "connect/endpoints", "--connect", connect)
     else:
-        if not getattr(args, "zenoh_config", None) or connect:
-            conf.insert_json5("connect/endpoints", json.dumps(connect or [DEFAULT_ENDPOINT]))
+        if not from_file or connect:
+            _insert_endpoints(conf, "connect/endpoints", "--connect", connect or [default_endpoint()])
         if listen:
-            conf.insert_json5("listen/endpoints", json.dumps(listen))
+            _insert_endpoints(conf, "listen/endpoints", "--listen", listen)
+        elif mode == "peer" and not from_file:
+            conf.insert_json5("listen/endpoints", json.dumps(PEER_LISTEN))
         # keep retrying until the router is there, instead of failing at start
         conf.insert_json5("connect/timeout_ms", "-1")
         conf.insert_json5("connect/exit_on_failure", "false")
+    # every sample names its publisher (the recorder's per-publisher seq, the hand's followed source)
+    conf.insert_json5("timestamping/enabled", "true")
     if getattr(args, "no_multicast", False):
         conf.insert_json5("scouting/multicast/enabled", "false")
     return conf
 
 
-def open_session(args: argparse.Namespace, router: bool = False) -> zenoh.Session:
-    """Open a zenoh session from the parsed flags (a context manager: use `with`)."""
+def _endpoints(conf: zenoh.Config, key: str) -> str:
+    try:
+        v = json.loads(conf.get_json(key))
+    except Exception:  # noqa: BLE001 - only a message depends on it
+        return "?"
+    if isinstance(v, dict):  # per-mode form
+        v = [e for eps in v.values() for e in (eps or [])]
+    return ", ".join(v) if v else "none"
+
+
+def open_session(args: argparse.Namespace, router: bool = False, stop: threading.Event | None = None,
+                 timeout_s: float | None = None) -> zenoh.Session:
+    """Open a zenoh session from the parsed flags (a context manager: use `with`).
+
+    The open runs in a worker thread while this thread waits, so it can be given up: when `stop`
+    is set (default: the event `protocol.shutdown.stop_on_signals` installed, i.e. Ctrl-C or
+    SIGTERM) it raises `Interrupted` (a KeyboardInterrupt: `glh` exits 130); after `timeout_s`
+    it raises `SessionError`. A session that opens after it was given up is closed by the worker.
+    Bad flags raise ConfigError, Zenoh's refusals (a port in use, an unknown link) SessionError.
+    """
     import zenoh
 
     conf = zenoh_config_from_args(args, router=router)
+    stop = stop if stop is not None else shutdown.installed()
     log.debug("opening zenoh session: %s", conf)
-    return zenoh.open(conf)
+    lock, done = threading.Lock(), threading.Event()
+    box: dict[str, object] = {}
+
+    def worker() -> None:
+        try:
+            s: object = zenoh.open(conf)
+        except BaseException as e:  # noqa: BLE001 - handed to the waiting thread
+            s, box["error"] = None, e
+        with lock:
+            abandoned = box.get("abandoned", False)
+            box["session"] = s
+            done.set()
+        if abandoned and s is not None:
+            s.close()  # type: ignore[attr-defined]
+
+    threading.Thread(target=worker, name="zenoh-open", daemon=True).start()
+    t0 = time.monotonic()
+    noticed = False
+    while not done.wait(0.05):
+        waited = time.monotonic() - t0
+        if (stop is not None and stop.is_set()) or (timeout_s is not None and waited >= timeout_s):
+            with lock:
+                if not done.is_set():
+                    box["abandoned"] = True
+            if not done.is_set():
+                if stop is not None and stop.is_set():
+                    raise Interrupted
+                raise SessionError(f"no Zenoh session after {timeout_s:g} s: nothing answered at "
+                                   f"{_endpoints(conf, 'connect/endpoints')} (is `glh router` running? see --connect)")
+            break  # it opened in the meantime
+        if not noticed and waited >= WAIT_NOTICE_S:
+            noticed = True
+            log.warning("waiting for a Zenoh router at %s (Ctrl-C stops)", _endpoints(conf, "connect/endpoints"))
+    if "error" in box:
+        e = box["error"]
+        if isinstance(e, zenoh.ZError):
+            raise SessionError(f"cannot open the Zenoh session: {zenoh_error_line(e)} "
+                               f"(see --listen / --connect / --zenoh-config)") from None
+        raise e  # type: ignore[misc]
+    shutdown.started()
+    return box["session"]  # type: ignore[return-value]
 
 
 def zenoh_args(mode: Mode = "peer", connect: list[str] | None = None, listen: list[str] | None = None,
-               no_multicast: bool = False) -> argparse.Namespace:
+               no_multicast: bool = False, zenoh_config: str | None = None) -> argparse.Namespace:
     """The same Namespace the flags would give, for components wired in code (tests, `glh up`)."""
-    return argparse.Namespace(mode=mode, connect=connect, listen=listen, zenoh_config=None, no_multicast=no_multicast)
+    return argparse.Namespace(mode=mode, connect=connect, listen=listen, zenoh_config=zenoh_config,
+                              no_multicast=no_multicast)
 
 
 def zenoh_argv(args: argparse.Namespace) -> list[str]:
     """Turn parsed zenoh flags back into argv, to hand them to a child process."""
     out: list[str] = ["--mode", args.mode] if getattr(args, "mode", None) else []
-    for flag, values in (("--connect", args.connect), ("--listen", args.listen)):
+    for flag, values in (("--connect", getattr(args, "connect", None)), ("--listen", getattr(args, "listen", None))):
         for v in values or ():
             out += [flag, v]
     if getattr(args, "zenoh_config", None):

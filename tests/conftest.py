@@ -1,8 +1,18 @@
-"""Shared fixtures: hardware tests are skipped unless GLH_HARDWARE=1."""
+"""Shared fixtures: hardware tests are skipped unless GLH_HARDWARE=1; Zenoh stays off the user's port.
+
+Every test run gets its own local router endpoint (GLH_ZENOH_ENDPOINT, a free loopback port),
+inherited by every `glh` child, so `glh up --sim` running in another terminal on the default
+tcp/127.0.0.1:7447 and the tests never meet.
+"""
 
 import os
 
 import pytest
+
+from deploy.procs import free_port
+from protocol.zenoh_args import ENDPOINT_ENV
+
+os.environ[ENDPOINT_ENV] = f"tcp/127.0.0.1:{free_port()}"
 
 
 def pytest_collection_modifyitems(config, items):
