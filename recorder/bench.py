@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import socket
 import statistics
 import subprocess
 import sys
@@ -131,9 +132,9 @@ def bench_zenoh(rates: list[int], step_s: float, out_dir: Path, deadline: float,
     from protocol.zenoh_args import open_session
     from recorder.service import Progress, RecordConfig, run
 
-    from deploy.procs import free_port
-
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with socket.socket() as s:  # a free loopback port (the recorder sits below deploy, so not deploy.procs)
+        s.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
     zargs = zenoh_args("peer", listen=[endpoint], no_multicast=True)
     stop, ready = threading.Event(), threading.Event()
     cfg = RecordConfig(out_dir=out_dir, rig=RIG, rrd=False, validate="header")

@@ -24,7 +24,7 @@ from protocol.messages import Message
 #: source name -> "module:Class"
 SOURCES: dict[str, str] = {
     "synthetic": "edge.glove.synthetic:SyntheticSource",
-    "sim": "edge.glove.sim_source:SimSource",  # the glove on the simulated demonstrator (edge/sim)
+    "sim": "edge.sim.glove_source:SimSource",  # the glove on the simulated demonstrator (runs the physics)
     "hardware": "edge.glove.hardware:HardwareSource",  # Noitom mocap + tactile board, either may be absent
     "axis": "edge.glove.hardware:HardwareSource",  # the same, mocap only
     "tactile": "edge.glove.hardware:HardwareSource",  # the same, tactile board only

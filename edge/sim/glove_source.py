@@ -1,4 +1,4 @@
-"""The `sim` glove: the glove worn on the simulated demonstrator's hand (edge/sim), episode after episode.
+"""The `sim` glove source: the glove worn on the simulated demonstrator's hand, episode after episode.
 
     glh glove --source sim --rig demo --objects seen --duration 30
 
@@ -7,12 +7,17 @@ the object cycling through --objects, skeleton from --skeleton/--side); its
 messages (events, 15 Hz GloveSample, 200 Hz raw tactile frames) are handed
 out tick by tick, with capture times re-based on the publisher's clock.
 Deterministic per --seed. 10 s per episode at the model rate of 15 Hz.
+
+It lives here, not in edge.glove, because it runs the physics: edge.glove.source's registry names
+it by string ("edge.sim.glove_source:SimSource") and imports it only when `--source sim` is chosen,
+so edge.glove never imports edge.sim.
 """
 
 from __future__ import annotations
 
 from edge.glove.skeleton import default_skeleton_id
 from edge.glove.source import GloveConfig, GloveSource
+from edge.sim.episode import EpisodeSpec, run_episode
 from protocol import objects as catalogue
 from protocol.messages import GloveSample, Message
 
@@ -26,8 +31,6 @@ class SimSource(GloveSource):
         self._pending: list[list[Message]] = []  # per tick: the messages up to and including its sample
 
     def _next_episode(self) -> None:
-        from edge.sim.episode import EpisodeSpec, run_episode
-
         self.episode += 1
         obj = self.objects[self.episode % len(self.objects)].name
         r = run_episode(EpisodeSpec(obj, self.skeleton, self.cfg.seed, self.episode, self.cfg.rig, raw=self.cfg.raw))
