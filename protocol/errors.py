@@ -9,6 +9,7 @@
     │   └── CheckpointError       a checkpoint is unreadable, foreign or from another model version
     ├── SourceError               a glove source cannot start or lost its device
     │   └── FrameError            one raw frame (BVH packet, serial frame) is malformed
+    ├── SessionError              a Zenoh session cannot be opened (port in use, unknown link, timeout)
     ├── DriverError               a hand driver failed to talk to its hand
     ├── SimulationError           the physics blew up (NaN / runaway state)
     ├── RecorderError             the recorder cannot write its files (names the file)
@@ -52,6 +53,10 @@ class SourceError(GlhError):
 
 class FrameError(SourceError):
     """One raw frame (BVH packet, tactile serial frame) is malformed; it is counted and skipped."""
+
+
+class SessionError(GlhError):
+    """The Zenoh session cannot be opened (a port in use, an endpoint no link supports, a timeout)."""
 
 
 class DriverError(GlhError):

@@ -53,7 +53,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 from protocol import shutdown
-from protocol.errors import ConfigError, GlhError
+from protocol.errors import ConfigError, SessionError
 
 if TYPE_CHECKING:  # zenoh is imported only when a session is really wanted
     import zenoh
@@ -72,10 +72,6 @@ WAIT_NOTICE_S = 2.0  # say once that we are waiting for a router after this long
 def default_endpoint() -> str:
     """The local router endpoint: $GLH_ZENOH_ENDPOINT, else tcp/127.0.0.1:7447."""
     return os.environ.get(ENDPOINT_ENV) or DEFAULT_ENDPOINT
-
-
-class SessionError(GlhError):
-    """The Zenoh session cannot be opened (a port in use, an endpoint no link supports, a timeout)."""
 
 
 class Interrupted(KeyboardInterrupt):
