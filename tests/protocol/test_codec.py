@@ -70,41 +70,71 @@ def test_round_trip_every_message_type(cls, data):
     assert back == msg and type(back) is cls
 
 
-@settings(max_examples=300, deadline=None)
-@given(st.binary(max_size=600))
-def test_arbitrary_bytes_only_raise_decode_error(payload):
+SAMPLE_KEY = "glh/rig1/glove/sample"
+GOOD = [GloveSample.example(seq=i) for i in range(3)]
+
+
+def _decoded_or_rejected(payload: bytes, key: str = SAMPLE_KEY) -> GloveSample | DecodeError:
+    """decode(payload) must end one of two ways: a DecodeError naming the key with a short reason, or a
+    valid message of the key's type that encodes again to bytes decoding equal. Anything else fails."""
     try:
-        codec.decode(payload, "glh/rig1/glove/sample")
+        msg = codec.decode(payload, key)
     except DecodeError as e:
-        assert e.key == "glh/rig1/glove/sample" and e.reason
+        assert e.key == key and 0 < len(e.reason) < 400 and str(e).startswith(f"{key}: ")
+        return e
+    assert type(msg) is codec.schema_for_key(key)
+    assert codec.decode(codec.encode(msg), key) == msg
+    return msg
+
+
+def _interleaved(garbage: list[bytes]) -> None:
+    """Valid samples around the garbage all decode to what was sent: garbage leaves no state behind,
+    and the counts add up (every garbage payload is rejected or is itself a valid sample)."""
+    stream = [codec.encode(GOOD[0])]
+    for g in garbage:
+        stream += [g, codec.encode(GOOD[len(stream) % 3])]
+    out = [_decoded_or_rejected(p) for p in stream]
+    good = out[0::2]
+    assert good == [GOOD[0]] + [GOOD[(2 * i + 1) % 3] for i in range(len(garbage))]
+    bad = out[1::2]
+    assert sum(isinstance(r, DecodeError) for r in bad) + sum(isinstance(r, GloveSample) for r in bad) == len(garbage)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.binary(max_size=600), min_size=1, max_size=3))
+def test_arbitrary_bytes_are_rejected_and_valid_messages_around_them_still_decode(garbage):
+    _interleaved(garbage)
 
 
 @settings(max_examples=300, deadline=None)
 @given(st.data())
-def test_mutated_payloads_only_raise_decode_error(data):
-    good = bytearray(codec.encode(GloveSample.example()))
-    for _ in range(data.draw(st.integers(1, 4))):
+def test_mutated_and_truncated_payloads(data):
+    good = bytearray(codec.encode(GOOD[1]))
+    mutations = data.draw(st.integers(0, 4))
+    for _ in range(mutations):
         i = data.draw(st.integers(0, len(good) - 1))
         good[i] = data.draw(st.integers(0, 255))
-    cut = data.draw(st.integers(0, len(good)))
-    try:
-        codec.decode(bytes(good[:cut]), "glh/rig1/glove/sample")
-    except DecodeError:
-        pass
+    cut = data.draw(st.integers(0, len(good) - 1 if mutations == 0 else len(good)))
+    r = _decoded_or_rejected(bytes(good[:cut]))
+    if mutations == 0:  # an intact payload cut short is never a message
+        assert isinstance(r, DecodeError) and r.reason.startswith("not msgpack"), r
+    _interleaved([bytes(good[:cut])])
 
 
 @settings(max_examples=200, deadline=None)
 @given(st.recursive(st.none() | st.booleans() | st.integers(-2**63, 2**64 - 1) | st.floats() | st.text(max_size=10)
                     | st.binary(max_size=110),
                     lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=12), c, max_size=6)))
-def test_arbitrary_msgpack_structures_only_raise_decode_error(obj):
+def test_arbitrary_msgpack_structures_are_rejected_with_the_reason(obj):
     for schema in ("glh.GloveSample", "glh.Target"):
         payload = msgpack.packb({"schema": schema, "v": 1, "rig": "rig1", "x": obj} if isinstance(obj, dict)
                                 else obj, use_bin_type=True)
-        try:
+        with pytest.raises(DecodeError) as e:
             codec.decode(payload)
-        except DecodeError:
-            pass
+        if isinstance(obj, dict):  # a map with a field the schema does not have, whatever its value
+            assert e.value.reason == f"{schema}: unknown field(s) 'x'"
+        else:
+            assert e.value.reason == f"expected a msgpack map, got {type(obj).__name__}"
 
 
 def _raw_map(msg) -> dict:
