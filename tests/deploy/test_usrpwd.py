@@ -11,13 +11,13 @@ import threading
 import time
 
 import pytest
+import zenoh
 
 from deploy import deploy_cli
 from deploy.certs import make_certs
 from deploy.zenoh_roles import read_users
 from tests.helpers import free_port, unique_rig
 
-zenoh = pytest.importorskip("zenoh")
 
 
 def _conf(d: dict, **over) -> "zenoh.Config":

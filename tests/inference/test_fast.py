@@ -5,7 +5,11 @@ import torch
 from inference.fast import TorchPredictor, make_predictor, onnx_available
 from inference.model import TKSTGNConfig, build_model
 
-pytestmark = pytest.mark.skipif(not onnx_available(), reason="onnx / onnxruntime not installed")
+
+def test_onnx_is_installed():
+    """onnx and onnxruntime are dependencies of the inference extra that the tests install: a broken
+    install must fail here, not turn the fast-path tests into skips."""
+    assert onnx_available()
 
 
 @pytest.mark.parametrize("name", ["tk-stgn", "act", "t-gcn"])

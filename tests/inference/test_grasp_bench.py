@@ -72,8 +72,7 @@ def test_end_to_end_from_recordings(tmp_path, checkpoint, capsys):
     assert fig["grasp.custom.tk-stgn.p_time_ms"] > 0
     assert {p.name for p in out.iterdir()} >= {"report.md", "metrics.json", "per_object_sr.csv", "recordings"}
     assert (out / "recordings" / "tk-stgn.mcap").stat().st_size > 0
-    if pytest.importorskip("matplotlib"):
-        assert (out / "sr_per_object.png").exists() and (out / "key_forces_bottleS.png").exists()
+    assert (out / "sr_per_object.png").exists() and (out / "key_forces_bottleS.png").exists()
 
 
 def test_preset_quick_trains_what_it_needs_then_reuses_it(tmp_path, capsys):

@@ -8,8 +8,8 @@ from edge.glove.source import GloveConfig, make_source
 from inference import evaluate, train as train_mod
 from inference.checkpoint import load_checkpoint
 from inference.dataset import DatasetError, load_episodes
+from recorder import writer
 
-writer = pytest.importorskip("recorder.writer")
 
 
 def _record(path, rig, seed, episodes):

@@ -12,7 +12,7 @@ import threading
 import time
 
 import numpy as np
-import pytest
+import zenoh
 
 from deploy.zenoh_roles import role_config, write
 from edge.hand.attribution import token_holders
@@ -24,7 +24,6 @@ from protocol import codec, keys
 from protocol.messages import GloveSample, Target
 from tests.helpers import free_port, unique_rig
 
-zenoh = pytest.importorskip("zenoh")
 
 
 def _wait(pred, timeout, what):

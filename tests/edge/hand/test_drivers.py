@@ -110,7 +110,8 @@ def test_ruiyan_reply_bitfield():
 
 
 def test_ruiyan_over_python_can_virtual():
-    can = pytest.importorskip("can")
+    import can
+
     p = load_profile("ry-h1-left")
     channel = f"t-{time.monotonic_ns()}"
     with can.Bus(interface="virtual", channel=channel) as sniffer:

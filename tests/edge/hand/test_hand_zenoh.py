@@ -4,7 +4,6 @@ import threading
 import time
 
 import numpy as np
-import pytest
 
 from edge.hand.controller import ControllerConfig
 from edge.hand.ideal import IdealHandDriver
@@ -15,7 +14,6 @@ from protocol.messages import Command, GloveSample, HandState, Target
 from protocol.zenoh_args import open_session, zenoh_args
 from tests.helpers import free_port, glh, stop, unique_rig
 
-zenoh = pytest.importorskip("zenoh")
 
 
 def test_targets_to_commands_and_watchdog_over_zenoh():

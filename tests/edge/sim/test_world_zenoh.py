@@ -5,11 +5,9 @@ from __future__ import annotations
 
 import threading
 
-import pytest
 
 from tests.helpers import free_port, glh, stop, unique_rig
 
-zenoh = pytest.importorskip("zenoh")
 
 
 def test_world_and_hand_close_the_loop_in_lockstep():
