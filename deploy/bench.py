@@ -14,6 +14,7 @@ import sys
 #: benchmark -> ("module:function", what it measures)
 BENCHES: dict[str, tuple[str, str]] = {
     "recorder": ("recorder.bench:main", "sustained zero-loss recording rate over Zenoh vs the bare mcap writer"),
+    "flood": ("recorder.flood:main", "garbage flood against glh record: RSS ceiling, legit loss, SIGTERM exit time"),
     "inference": ("inference.bench:main", "P-Time at batch 1 and batched throughput, tk-stgn vs act"),
     "pipeline": ("deploy.bench_pipeline:main", "glove -> target -> command over Zenoh vs a bare ping-pong"),
     "view": ("viewer.bench:main", "converting a 10-minute session to Rerun vs reading the raw MCAP"),

@@ -53,6 +53,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-messages", type=int, default=None, metavar="N", help="stop after N messages")
     p.add_argument("--flush", type=float, default=0.5, metavar="S",
                    help="close a chunk at least every S seconds (default 0.5; a crash loses at most this)")
+    p.add_argument("--queue-mb", type=float, default=128.0, metavar="MB",
+                   help="bound of the receive queue (default 128); above half of it malformed and best-effort "
+                        "messages are shed (counted), reliable ones make Zenoh wait")
     p.add_argument("--prefix", default=None, help="file name prefix (default: the rig, or glh)")
     m = p.add_argument_group("metadata", "written into the MCAP metadata record glh.session")
     m.add_argument("--hand-profile", default=None, help="hand profile in use (name or TOML path; a path is attached)")
@@ -69,8 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
 def build_recover_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="glh record recover", formatter_class=argparse.RawDescriptionHelpFormatter,
-        description="Rewrite a truncated MCAP (recorder killed, power loss) as a valid file; "
-                    "keeps every complete chunk.",
+        description="Rewrite a truncated or damaged MCAP (recorder killed, power loss, bad disk) as a valid "
+                    "file; keeps everything readable and reports each lost range (bytes, time, messages).",
         epilog="example:\n    glh record recover recordings/demo-20250101-120000-000.mcap\n"
                "    glh record recover crashed.mcap --out fixed.mcap")
     p.add_argument("file", type=Path, help="the damaged .mcap")
@@ -103,14 +106,21 @@ def recover_main(argv: list[str]) -> int:
     from recorder.recover import recover
 
     args = build_recover_parser().parse_args(argv)
+    logging.getLogger("glh.read").setLevel(logging.ERROR)  # each damaged range is printed below, once
     try:
         r = recover(args.file, args.out)
     except GlhError as e:
         print(f"glh record recover: {e}", file=sys.stderr)
         return 1
-    state = "was complete" if r.was_complete else "was truncated"
-    print(f"glh record recover: {r.source} ({state}) -> {r.output}: {r.messages} messages on {r.channels} channels, "
-          f"{r.episodes} episodes", file=sys.stderr)
+    for d in r.damage:
+        print(f"glh record recover: damaged: {d.line()}", file=sys.stderr)
+    if r.damage:
+        lost = f"{r.lost:,}" if r.lost is not None else f"{r.lost_known:,} + an unknown number (truncated)"
+        state = f"{'complete' if r.was_complete else 'truncated'}, {len(r.damage)} damaged range(s), lost {lost}"
+    else:
+        state = "was complete, nothing lost" if r.was_complete else "was truncated between records, nothing lost"
+    print(f"glh record recover: {r.source} ({state}) -> {r.output}: kept {r.messages} messages on {r.channels} "
+          f"channels, {r.episodes} episodes", file=sys.stderr)
     return 0
 
 
@@ -131,6 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = RecordConfig(out_dir=args.out, keys=args.keys, rig=args.rig, rrd=not args.no_rrd,
                            validate=args.validate, rotate_mb=args.rotate_mb, rotate_s=args.rotate_s,
                            duration_s=args.duration, max_messages=args.max_messages, flush_every_s=args.flush,
+                           queue_mb=args.queue_mb,
                            prefix=args.prefix, metadata=meta, attachments=files)
     except (GlhError, ValueError) as e:
         print(f"glh record: {e}", file=sys.stderr)
@@ -141,5 +152,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"glh record: {e}", file=sys.stderr)
         return 1
     print(f"glh record: {result.messages} messages in {', '.join(str(p) for p in result.files)} "
-          f"(gaps {result.gaps}, missing {result.missing}, flagged {result.flagged})", file=sys.stderr)
+          f"(gaps {result.gaps}, missing {result.missing}, flagged {result.flagged}, jumps {result.jumps}, "
+          f"shed {result.shed}, unwritten {result.unwritten}, peak queue {result.peak_queue_mb:.0f} MB)",
+          file=sys.stderr)
     return 0

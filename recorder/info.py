@@ -170,10 +170,14 @@ def collect(paths: str | Path | list[str | Path]) -> Info:
                 target.missing += int(ev.labels.get("missing", "0"))
             except ValueError:
                 pass
-        elif ev.kind == "error":
-            undecodable += 1
+        elif ev.kind == "error":  # one event per key per second; `count` = payloads it stands for
+            try:
+                cnt = int(ev.labels.get("count", "1"))
+            except ValueError:
+                cnt = 1
+            undecodable += cnt
             if target is not None:
-                target.undecodable += 1
+                target.undecodable += cnt
     files = []
     for f in rec.files:
         meta = f.metadata

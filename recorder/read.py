@@ -4,11 +4,17 @@
 
 `Recording(paths)` takes one .mcap, several, or a directory of rotated files
 (`*.mcap`; where both `X.mcap` and its recovery `X.recovered.mcap` exist the
-recovered one is read). Complete files are read through their summary and
-chunk indexes; a truncated file (a recorder killed mid-write) is streamed in
-file order up to its last complete record, so a crash costs only the
-unfinished chunk and never hangs. A file that is not MCAP raises
-`RecordingError` naming it.
+recovered one is read). Every file is read record by record with bounds
+checks, one chunk at a time, so damage costs only what it hit: a chunk that
+does not decompress, fails its CRC or does not parse is skipped; bytes
+between records that do not parse are skipped up to the next record that
+does; a file cut by a crash keeps the readable prefix of its last chunk.
+Each damaged range is a `Damage` (bytes, receive-time range, messages lost
+as far as the file's message index tells) in `Recording.damage`, warned once
+in one line on the `glh.read` logger; `check()` reads everything to find
+them all. An empty file or one that is not MCAP raises `RecordingError`
+naming it (inside a directory it is skipped with one warning line, unless
+nothing else is readable).
 
 - `episodes()` -> [`EpisodeInfo`]: from the `glh.episodes` metadata when the
   file has it (no message scan), else rebuilt from the file's events; episodes
@@ -16,7 +22,8 @@ unfinished chunk and never hangs. A file that is not MCAP raises
 - `messages(pattern="glh/**", t0_ns, t1_ns)` -> (key, log_time_ns, Message):
   zenoh-style patterns (`*` one chunk, `**` any); the time range is receive
   time [t0, t1). Payloads that do not decode are skipped and counted in
-  `skipped` (`raw_messages` yields every stored payload).
+  `skipped` (`raw_messages` yields every stored payload; `malformed()` the
+  payloads the recorder stored flagged).
 - `load_episode(index, rig=None)` -> `EpisodeArrays`: glove states (T, 25, 4) =
   [r, θ, θ̇, h] per node in protocol.topology order, masks, and the targets,
   commands and hand states that descend from each sample (matched by
@@ -26,17 +33,21 @@ unfinished chunk and never hangs. A file that is not MCAP raises
 
 from __future__ import annotations
 
+import logging
+import mmap
 import re
+import struct
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
+import msgpack
 import numpy as np
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
-from mcap.records import Channel, Message as McapMessage, Metadata
-from mcap.stream_reader import StreamReader
+import zstandard
+from mcap.opcode import Opcode
+from mcap.records import Attachment, Channel, Schema
 
 from protocol import codec
 from protocol.errors import DecodeError, RecordingError
@@ -44,14 +55,16 @@ from protocol.messages import Command, Event, GloveSample, HandState, Message, T
 from protocol.topology import NUM_NODES
 from recorder.episodes import METADATA_NAME as EPISODES_METADATA
 from recorder.episodes import EpisodeInfo, EpisodeTracker, episodes_from_metadata
-from recorder.writer import RECORDER_TOPIC, SESSION_METADATA
+from recorder.writer import MALFORMED_TOPIC, RECORDER_TOPIC, SESSION_METADATA
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 RECOVERED_SUFFIX = ".recovered.mcap"
 #: seconds of receive-time slack around an episode when seeking (capture -> receive latency bound)
 SEEK_SLACK_NS = 5_000_000_000
 
-__all__ = ["Recording", "RecordingError", "EpisodeInfo", "EpisodeArrays", "key_matches"]
+__all__ = ["Recording", "RecordingError", "Damage", "EpisodeInfo", "EpisodeArrays", "key_matches"]
+
+log = logging.getLogger("glh.read")
 
 
 @lru_cache(maxsize=256)
@@ -99,55 +112,379 @@ class EpisodeArrays:
         return len(self.t_capture_ns)
 
 
+@dataclass
+class Damage:
+    """One unreadable stretch of a file: what was lost there, as far as the file itself can tell."""
+
+    file: Path
+    offset: int  # byte offset where it starts
+    length: int  # bytes skipped
+    reason: str
+    t_start_ns: int | None = None  # receive-time range of the lost messages (None: unknown)
+    t_end_ns: int | None = None
+    messages: int | None = None  # messages lost (None: unknown, e.g. the rest of a truncated chunk)
+
+    def line(self) -> str:
+        """The one-line warning: file, where, why, how many messages, which time range."""
+        n = "an unknown number of" if self.messages is None else f"{self.messages:,}"
+        when = ""
+        if self.t_start_ns is not None and self.t_end_ns is not None:
+            when = f" received {_clock(self.t_start_ns)} .. {_clock(self.t_end_ns)} UTC"
+        elif self.t_start_ns is not None:
+            when = f" received after {_clock(self.t_start_ns)} UTC"
+        where = f"bytes {self.offset:,}..{self.offset + self.length:,} unreadable ({self.reason})" if self.length \
+            else self.reason
+        return f"{self.file}: {where}: lost {n} messages{when}; everything else is read"
+
+    def as_dict(self) -> dict[str, object]:
+        return {"offset": self.offset, "length": self.length, "reason": self.reason, "t_start_ns": self.t_start_ns,
+                "t_end_ns": self.t_end_ns, "messages": self.messages}
+
+
+def _clock(t_ns: int) -> str:
+    import datetime as dt
+
+    try:
+        return dt.datetime.fromtimestamp(t_ns / 1e9, dt.UTC).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
+    except (OverflowError, OSError, ValueError):
+        return f"{t_ns} ns"
+
+
+#: top-level MCAP opcodes (Header .. DataEnd)
+_KNOWN_OPS = frozenset(range(0x01, 0x10))
+_U64 = struct.Struct("<Q")
+_MSG = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+@dataclass
+class _ChunkRef:
+    offset: int  # of the chunk record
+    end: int  # offset after it
+    t_start_ns: int
+    t_end_ns: int
+    messages: int | None = None  # from the message index records after it (None: no index)
+
+
+class _Reader:
+    """Bounds-checked little-endian reads from a buffer; any overrun raises _Bad."""
+
+    __slots__ = ("buf", "pos", "end")
+
+    def __init__(self, buf: bytes | memoryview | mmap.mmap, pos: int, end: int):
+        self.buf, self.pos, self.end = buf, pos, end
+
+    def take(self, n: int) -> bytes:
+        if n < 0 or self.pos + n > self.end:
+            raise _Bad("record overruns its length")
+        b = bytes(self.buf[self.pos:self.pos + n])
+        self.pos += n
+        return b
+
+    def u16(self) -> int:
+        return struct.unpack("<H", self.take(2))[0]
+
+    def u32(self) -> int:
+        return struct.unpack("<I", self.take(4))[0]
+
+    def u64(self) -> int:
+        return struct.unpack("<Q", self.take(8))[0]
+
+    def string(self) -> str:
+        return self.take(self.u32()).decode("utf-8")
+
+    def str_map(self) -> dict[str, str]:
+        n = self.u32()
+        end = self.pos + n
+        out: dict[str, str] = {}
+        while self.pos < end:
+            k = self.string()
+            out[k] = self.string()
+        if self.pos != end:
+            raise _Bad("map overruns its length")
+        return out
+
+
+class _Bad(Exception):
+    """A record that does not parse."""
+
+
+def _schema(r: _Reader) -> Schema:
+    return Schema(id=r.u16(), name=r.string(), encoding=r.string(), data=r.take(r.u32()))
+
+
+def _channel(r: _Reader) -> Channel:
+    cid, sid = r.u16(), r.u16()
+    return Channel(id=cid, schema_id=sid, topic=r.string(), message_encoding=r.string(), metadata=r.str_map())
+
+
 class _File:
-    """One MCAP file: summary-based access when complete, prefix streaming when truncated."""
+    """One MCAP file, read record by record with bounds checks: damage is skipped, located and reported.
+
+    Opening walks the top-level records (no decompression): metadata, the summary's channels, the chunks
+    and how many messages each holds (from the message index after it). Reading decompresses one chunk at a
+    time; a chunk that does not decompress, fails its CRC or does not parse is skipped as one `Damage`
+    (warned once, one line). Unreadable bytes between records are skipped up to the next record that parses;
+    a file that ends inside a chunk keeps what that chunk's readable prefix holds."""
 
     def __init__(self, path: Path):
         self.path = path
         try:
+            size = path.stat().st_size
             with open(path, "rb") as f:
                 magic = f.read(len(MCAP_MAGIC))
         except OSError as e:
             raise RecordingError(f"cannot read {path}: {e.strerror or e}") from None
+        if size == 0:
+            raise RecordingError(f"{path} is empty (0 bytes): no recording in it")
         if magic != MCAP_MAGIC:
             raise RecordingError(f"{path} is not an MCAP file (bad magic {magic[:8]!r})")
-        self.complete = False
+        self.size = size
+        self.complete = False  # the footer was reached (the recorder closed the file)
         self.metadata: dict[str, dict[str, str]] = {}
-        try:
-            with open(path, "rb") as f:
-                reader = make_reader(f)
-                summary = reader.get_summary()
-                if summary is not None:
-                    self.metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-                    self.complete = True
-        except (McapError, ValueError, EOFError, OSError, KeyError, IndexError):
-            self.complete = False
-        if not self.complete:
-            self.metadata = {r.name: dict(r.metadata) for r in self._stream() if isinstance(r, Metadata)}
+        self.channels: dict[int, Channel] = {}  # from the summary / top level
+        self.schemas: dict[int, Schema] = {}
+        self.chunks: list[_ChunkRef] = []
+        self.loose: list[int] = []  # offsets of top-level messages, attachments (unchunked files)
+        self.damage: list[Damage] = []
+        self._seen: set[tuple[int, str]] = set()
+        self._scan()
+        self._all_channels = self.complete  # a complete file's summary lists every channel
 
-    def _stream(self) -> Iterator[object]:
-        """Every readable record in file order; stops quietly at the truncation point."""
+    # -- damage ----------------------------------------------------------------------------
+    def _damaged(self, d: Damage) -> None:
+        k = (d.offset, d.reason)
+        if k in self._seen:
+            return
+        self._seen.add(k)
+        self.damage.append(d)
+        log.warning("%s", d.line())
+
+    # -- the top-level walk ----------------------------------------------------------------
+    def _map(self) -> mmap.mmap:
         with open(self.path, "rb") as f:
+            return mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+
+    def _fits(self, mm: mmap.mmap, o: int) -> int | None:
+        """The end offset of a plausible record at o, else None."""
+        if o + 9 > len(mm) or mm[o] not in _KNOWN_OPS:
+            return None
+        end = o + 9 + _U64.unpack_from(mm, o + 1)[0]
+        return end if end <= len(mm) else None
+
+    def _resync(self, mm: mmap.mmap, o: int) -> int | None:
+        """The next offset >= o where two records in a row parse (or one ends the file's data), else None."""
+        n = len(mm)
+        while o < n - 9:
+            end = self._fits(mm, o)
+            if end is not None:
+                if mm[o] == Opcode.CHUNK:
+                    try:
+                        self._chunk_header(mm, o, end)
+                        return o
+                    except _Bad:
+                        pass
+                elif end == n - len(MCAP_MAGIC) or self._fits(mm, end) is not None:
+                    return o
+            o += 1
+        return None
+
+    def _walk(self, mm: mmap.mmap) -> Iterator[tuple[int, int, int]]:
+        """(offset, opcode, end) of every top-level record that can be delimited; damage noted on the way."""
+        o, n = len(MCAP_MAGIC), len(mm)
+        while o < n:
+            end = self._fits(mm, o)
+            if end is None:
+                nxt = self._resync(mm, o + 1)
+                if nxt is None:  # nothing parses after o: the file was cut here (or its tail is garbage)
+                    self._truncated(mm, o)
+                    return
+                self._damaged(Damage(self.path, o, nxt - o, "bytes between records do not parse",
+                                     *self._time_between(o, nxt)))
+                o = nxt
+                continue
+            op = mm[o]
+            yield o, op, end
+            if op == Opcode.FOOTER:
+                self.complete = True
+                return
+            o = end
+
+    def _time_between(self, o0: int, o1: int) -> tuple[int | None, int | None, int | None]:
+        before = [c for c in self.chunks if c.end <= o0]
+        return (before[-1].t_end_ns if before else None, None, None)
+
+    def _truncated(self, mm: mmap.mmap, o: int) -> None:
+        t0 = t1 = None
+        if o + 9 <= len(mm) and mm[o] == Opcode.CHUNK:
             try:
-                yield from StreamReader(f, record_size_limit=1 << 30).records
-            except (McapError, ValueError, EOFError, KeyError, IndexError, Exception):  # noqa: BLE001
-                return  # the truncated tail: everything before it has been yielded
+                t0, t1 = struct.unpack_from("<QQ", mm, o + 9)
+            except struct.error:
+                pass
+        elif self.chunks:
+            t0 = self.chunks[-1].t_end_ns
+        self._tail = o  # a truncated chunk starts here: its readable prefix is salvaged when reading
+        self._damaged(Damage(self.path, o, len(mm) - o, "the file ends inside a record (truncated)", t0, t1, None))
+
+    def _scan(self) -> None:
+        self._tail: int | None = None
+        summary = False
+        with self._map() as mm:
+            last_chunk: _ChunkRef | None = None
+            for o, op, end in self._walk(mm):
+                r = _Reader(mm, o + 9, end)
+                try:
+                    if op == Opcode.CHUNK:
+                        t0, t1, *_ = self._chunk_header(mm, o, end)
+                        last_chunk = _ChunkRef(o, end, t0, t1)
+                        self.chunks.append(last_chunk)
+                        continue
+                    if op == Opcode.MESSAGE_INDEX and last_chunk is not None:
+                        r.u16()
+                        entries = r.u32() // 16
+                        last_chunk.messages = (last_chunk.messages or 0) + entries
+                        continue
+                    if op not in (Opcode.MESSAGE_INDEX,):
+                        last_chunk = None
+                    if op == Opcode.DATA_END:
+                        summary = True
+                    elif op == Opcode.SCHEMA:
+                        sc = _schema(r)
+                        self.schemas.setdefault(sc.id, sc)
+                    elif op == Opcode.CHANNEL:
+                        ch = _channel(r)
+                        self.channels.setdefault(ch.id, ch)
+                    elif op == Opcode.METADATA and not summary:
+                        name = r.string()
+                        self.metadata[name] = r.str_map()
+                    elif op in (Opcode.MESSAGE, Opcode.ATTACHMENT) and not summary:
+                        self.loose.append(o)
+                except (_Bad, UnicodeDecodeError) as e:
+                    self._damaged(Damage(self.path, o, end - o, f"a {_op_name(op)} record does not parse ({e})"))
+
+    @staticmethod
+    def _chunk_header(mm: mmap.mmap | bytes, o: int, end: int) -> tuple[int, int, int, int, str, int]:
+        """(start, end time, uncompressed size, crc, compression, offset of the compressed data) of a chunk."""
+        r = _Reader(mm, o + 9, end)
+        t0, t1, size, crc = r.u64(), r.u64(), r.u64(), r.u32()
+        comp = r.take(r.u32()).decode("ascii", "replace")
+        n = r.u64()
+        if comp not in ("zstd", "lz4", "") or t1 < t0 or r.pos + n != end or size > 1 << 34:
+            raise _Bad("chunk header is inconsistent")
+        return t0, t1, size, crc, comp, r.pos
+
+    # -- chunks ----------------------------------------------------------------------------
+    def _chunk(self, mm: mmap.mmap, ref: _ChunkRef) -> list[tuple]:
+        """The records of one chunk: ('s', Schema) / ('c', Channel) / ('m', cid, seq, log, pub, data)."""
+        try:
+            t0, t1, size, crc, comp, data_at = self._chunk_header(mm, ref.offset, ref.end)
+            data = mm[data_at:ref.end]
+            if comp == "zstd":
+                raw = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+            elif comp == "lz4":
+                import lz4.frame  # type: ignore[import-not-found]
+
+                raw = lz4.frame.decompress(data)
+            else:
+                raw = data
+            if len(raw) != size:
+                raise _Bad(f"decompressed to {len(raw)} bytes, expected {size}")
+            if crc and zlib.crc32(raw) != crc:
+                raise _Bad("checksum mismatch")
+            return _chunk_records(raw, strict=True)
+        except Exception as e:  # noqa: BLE001 - zstd, lz4 and parse errors alike: this chunk is lost
+            reason = str(e) if isinstance(e, _Bad) else f"{type(e).__name__}: {str(e)[:80]}"
+            self._damaged(Damage(self.path, ref.offset, ref.end - ref.offset, f"chunk: {reason}",
+                                 ref.t_start_ns, ref.t_end_ns, ref.messages))
+            return []
+
+    def _tail_chunk(self, mm: mmap.mmap) -> list[tuple]:
+        """What the readable prefix of a truncated last chunk holds (zstd streams decode incrementally)."""
+        o = self._tail
+        if o is None or o + 9 > len(mm) or mm[o] != Opcode.CHUNK:
+            return []
+        try:
+            r = _Reader(mm, o + 9, len(mm))
+            r.u64(), r.u64(), r.u64(), r.u32()
+            comp = r.take(r.u32()).decode("ascii", "replace")
+            r.u64()
+            data = mm[r.pos:len(mm)]
+            if comp == "zstd":
+                raw = zstandard.ZstdDecompressor().decompressobj().decompress(data)
+            elif comp == "":
+                raw = data
+            else:
+                return []
+            return _chunk_records(raw, strict=False)
+        except Exception:  # noqa: BLE001 - the cut prefix itself is unreadable: nothing to salvage
+            return []
+
+    def records(self, t0_ns: int | None = None, t1_ns: int | None = None) -> Iterator[tuple]:
+        """Every readable record in file order: ('s', Schema), ('c', Channel), ('m', cid, seq, log, pub, data),
+        ('att', Attachment) (metadata and the summary's schemas and channels are on the object); chunks
+        outside [t0, t1) are not decompressed."""
+        with self._map() as mm:
+            todo = [(c.offset, "chunk", c) for c in self.chunks] + [(o, "loose", None) for o in self.loose]
+            if self._tail is not None:
+                todo.append((self._tail, "tail", None))
+            for _o, kind, ref in sorted(todo, key=lambda x: x[0]):
+                if kind == "chunk":
+                    if (t0_ns is not None and ref.t_end_ns < t0_ns) or (t1_ns is not None and ref.t_start_ns >= t1_ns):
+                        continue
+                    yield from self._chunk(mm, ref)
+                elif kind == "tail":
+                    yield from self._tail_chunk(mm)
+                else:
+                    yield from self._loose(mm, _o)
+
+    def _loose(self, mm: mmap.mmap, o: int) -> Iterator[tuple]:
+        end = o + 9 + _U64.unpack_from(mm, o + 1)[0]
+        try:
+            if mm[o] == Opcode.MESSAGE:
+                yield ("m", *_MSG.unpack_from(mm, o + 9), bytes(mm[o + 9 + _MSG.size:end]))
+            else:
+                r = _Reader(mm, o + 9, end)
+                log_time, create_time, name, media = r.u64(), r.u64(), r.string(), r.string()
+                data = r.take(r.u64())
+                yield ("att", Attachment(log_time=log_time, create_time=create_time, name=name, media_type=media,
+                                         data=data))
+        except (_Bad, struct.error, UnicodeDecodeError) as e:
+            self._damaged(Damage(self.path, o, end - o, f"a {_op_name(mm[o])} record does not parse ({e})"))
 
     def raw(self, t0_ns: int | None = None, t1_ns: int | None = None) -> Iterator[tuple[str, int, int, bytes]]:
-        """(topic, log_time_ns, publish_time_ns, payload) in file (= receive) order."""
-        if self.complete:
-            with open(self.path, "rb") as f:
-                messages = make_reader(f).iter_messages(starting_at=t0_ns, ending_before=t1_ns, log_time_order=False)
-                for _s, ch, m in messages:
-                    yield ch.topic, m.log_time, m.publish_time, m.data
-            return
-        channels: dict[int, str] = {}
-        for r in self._stream():
-            if isinstance(r, Channel):
-                channels[r.id] = r.topic
-            elif isinstance(r, McapMessage) and r.channel_id in channels:
-                if (t0_ns is None or r.log_time >= t0_ns) and (t1_ns is None or r.log_time < t1_ns):
-                    yield channels[r.channel_id], r.log_time, r.publish_time, r.data
+        """(topic, log_time_ns, publish_time_ns, payload) in file (= receive) order; damage skipped and warned."""
+        channels = self.channels  # grows with the channel records found inside chunks
+        orphans: dict[int, list[int]] = {}  # channel id -> [count, first log, last log] of messages without one
+        for rec in self.records(t0_ns, t1_ns):
+            kind = rec[0]
+            if kind == "m":
+                _k, cid, _seq, log_ns, pub_ns, data = rec
+                ch = channels.get(cid)
+                if ch is None and not self._all_channels:  # defined in a chunk the time range skipped
+                    self._learn_channels()
+                    ch = channels.get(cid)
+                if ch is None:
+                    o = orphans.setdefault(cid, [0, log_ns, log_ns])
+                    o[0], o[2] = o[0] + 1, log_ns
+                    continue
+                if (t0_ns is None or log_ns >= t0_ns) and (t1_ns is None or log_ns < t1_ns):
+                    yield ch.topic, log_ns, pub_ns, data
+            elif kind == "c":
+                channels.setdefault(rec[1].id, rec[1])
+        for cid, (n, a, b) in orphans.items():
+            self._damaged(Damage(self.path, 0, 0, f"channel {cid} was defined in an unreadable part", a, b, n))
+
+    def _learn_channels(self) -> None:
+        """Read every chunk's channel records (a file without a summary defines channels only in chunks)."""
+        self._all_channels = True
+        for rec in self.records():
+            if rec[0] == "c":
+                self.channels.setdefault(rec[1].id, rec[1])
+
+    def check(self) -> list[Damage]:
+        """Read every chunk once; -> all the damage in the file."""
+        for _ in self.raw():
+            pass
+        return self.damage
 
     def episodes(self) -> list[EpisodeInfo]:
         if EPISODES_METADATA in self.metadata:
@@ -165,6 +502,41 @@ class _File:
                     pass
             tracker.on_message(topic, rig)
         return tracker.episodes
+
+
+def _chunk_records(raw: bytes, strict: bool) -> list[tuple]:
+    """Parse the records inside a decompressed chunk; strict: any overrun is damage, else stop at it."""
+    out: list[tuple] = []
+    o, n = 0, len(raw)
+    unpack = _MSG.unpack_from
+    while o < n:
+        if o + 9 > n:
+            if strict:
+                raise _Bad("chunk ends inside a record")
+            break
+        op = raw[o]
+        end = o + 9 + _U64.unpack_from(raw, o + 1)[0]
+        if end > n:
+            if strict:
+                raise _Bad("a record overruns the chunk")
+            break
+        if op == Opcode.MESSAGE:
+            if end - o - 9 < _MSG.size:
+                raise _Bad("message record too short")
+            out.append(("m", *unpack(raw, o + 9), raw[o + 9 + _MSG.size:end]))
+        elif op == Opcode.CHANNEL:
+            out.append(("c", _channel(_Reader(raw, o + 9, end))))
+        elif op == Opcode.SCHEMA:
+            out.append(("s", _schema(_Reader(raw, o + 9, end))))
+        o = end
+    return out
+
+
+def _op_name(op: int) -> str:
+    try:
+        return Opcode(op).name.lower().replace("_", " ")
+    except ValueError:
+        return f"opcode 0x{op:02x}"
 
 
 def _resolve(paths: str | Path | list[str | Path] | tuple[str | Path, ...]) -> list[Path]:
@@ -188,9 +560,46 @@ class Recording:
     """A recording: one or several MCAP files (rotated parts of a session); see the module docstring."""
 
     def __init__(self, paths: str | Path | list[str | Path]):
-        self.files = [_File(p) for p in _resolve(paths)]
+        self.files: list[_File] = []
+        self.unreadable: list[str] = []  # files of a directory that could not be opened at all (warned)
+        items = [paths] if isinstance(paths, (str, Path)) else list(paths)
+        in_dir = any(Path(i).is_dir() for i in items)
+        for path in _resolve(paths):
+            try:
+                self.files.append(_File(path))
+            except RecordingError as e:
+                if not in_dir:
+                    raise
+                log.warning("%s; skipped", e)
+                self.unreadable.append(str(e))
+        if not self.files:
+            raise RecordingError(f"nothing readable in {', '.join(map(str, items))}: {self.unreadable[0]}")
         self.skipped = 0  # payloads that did not decode, seen by messages()
         self._episodes: list[EpisodeInfo] | None = None
+
+    @property
+    def damage(self) -> list[Damage]:
+        """Every damaged range found so far (reading finds them; `check()` reads everything)."""
+        return [d for f in self.files for d in f.damage]
+
+    def check(self) -> list[Damage]:
+        """Read every chunk of every file; -> all damaged ranges (each also warned once, one line)."""
+        for f in self.files:
+            f.check()
+        return self.damage
+
+    def malformed(self, t0_ns: int | None = None,
+                  t1_ns: int | None = None) -> Iterator[tuple[str, int, str, str, bytes]]:
+        """(key, log_time_ns, source, reason, payload) of every payload the recorder stored flagged."""
+        for f in self.files:
+            for topic, log_ns, _pub, data in f.raw(t0_ns, t1_ns):
+                if topic != MALFORMED_TOPIC:
+                    continue
+                try:
+                    env = msgpack.unpackb(data, raw=False)
+                    yield str(env["key"]), log_ns, str(env["source"]), str(env["reason"]), bytes(env["payload"])
+                except Exception:  # noqa: BLE001 - a damaged envelope: still report that something was there
+                    yield "?", log_ns, "", "unreadable envelope", data
 
     @property
     def metadata(self) -> dict[str, str]:
@@ -231,9 +640,11 @@ class Recording:
         """(key, log_time_ns, decoded Message) in receive order; undecodable payloads are counted in `skipped`."""
         for key, log_ns, _pub, data in self.raw_messages(pattern, t0_ns, t1_ns):
             try:
-                yield key, log_ns, codec.decode(data, None if key == RECORDER_TOPIC else key)
-            except DecodeError:
+                msg = codec.decode(data, None if key == RECORDER_TOPIC else key)
+            except Exception:  # noqa: BLE001 - stored bytes came from untrusted publishers: skip, count, go on
                 self.skipped += 1
+                continue
+            yield key, log_ns, msg
 
     def episode(self, index: int, rig: str | None = None) -> EpisodeInfo:
         eps = self.episodes()

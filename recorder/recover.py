@@ -1,23 +1,27 @@
-"""Crash recovery: rewrite a truncated MCAP (recorder killed with -9, power loss) as a valid, indexed file.
+"""Crash and damage recovery: rewrite a truncated or damaged MCAP as a valid, indexed file.
 
     glh record recover recordings/demo-20250101-120000-000.mcap        # -> ...-000.recovered.mcap
 
-Streams the damaged file in file order (never sorting it first), keeps every
-record up to the last complete one — schemas, channels, every message of every
-complete chunk, metadata, attachments — and writes them through the mcap
-writer with a fresh summary. Only the chunk being written at the crash is lost
-(the recorder closes a chunk at least every 0.5 s). The episode index is
-rebuilt from the events (recorder/episodes.py) and a `glh.recovered` metadata
-record says what was kept. A file that is already complete is copied the same
-way; a file that is not MCAP raises RecordingError.
+Reads the file record by record (recorder.read: bounds-checked, one chunk at
+a time) and writes every readable record — schemas, channels, the messages of
+every chunk that decompresses and passes its CRC, the readable prefix of a
+chunk cut by a crash, metadata, attachments — through the mcap writer with a
+fresh summary. It continues past damage: each unreadable stretch is reported
+with its byte range, the receive-time range it covered and how many messages
+it held (from the message index after the chunk; "unknown" for the rest of a
+chunk cut by truncation). The episode index is rebuilt from the events
+(recorder/episodes.py) and a `glh.recovered` metadata record says what was
+kept and what was lost (`damage`: a JSON list). A file that is not MCAP, or
+is empty, raises RecordingError.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from mcap.records import Attachment, Channel, Message, Metadata, Schema
+from mcap.records import Channel, Schema
 from mcap.writer import CompressionType, Writer
 
 from protocol import codec
@@ -25,7 +29,7 @@ from protocol.errors import DecodeError
 from protocol.messages import Event
 from recorder.episodes import METADATA_NAME as EPISODES_METADATA
 from recorder.episodes import EpisodeTracker
-from recorder.read import MCAP_MAGIC, RECOVERED_SUFFIX, RecordingError, _File
+from recorder.read import MCAP_MAGIC, RECOVERED_SUFFIX, Damage, RecordingError, _File
 from recorder.writer import PROFILE, RecorderError, software_version
 
 RECOVERED_METADATA = "glh.recovered"
@@ -38,8 +42,19 @@ class RecoverResult:
     messages: int
     channels: int
     episodes: int
-    was_complete: bool
+    was_complete: bool  # the source had its footer (the recorder closed it)
     bytes_read: int
+    damage: list[Damage] = field(default_factory=list)  # what could not be read, in file order
+
+    @property
+    def lost(self) -> int | None:
+        """Messages lost in all (None: some count is unknown, e.g. the rest of a truncated chunk)."""
+        counts = [d.messages for d in self.damage]
+        return None if any(c is None for c in counts) else sum(counts)  # type: ignore[misc]
+
+    @property
+    def lost_known(self) -> int:
+        return sum(d.messages or 0 for d in self.damage)
 
 
 def default_output(path: Path) -> Path:
@@ -63,34 +78,63 @@ def recover(src: str | Path, out: str | Path | None = None) -> RecoverResult:
         raise RecorderError(f"cannot create {out}: {e.strerror or e}") from None
     with fh:
         w = Writer(fh, compression=CompressionType.ZSTD)
-        w.start(profile=PROFILE, library=f"glh-recorder {software_version()} (recover)")
-        for r in f._stream():
-            if isinstance(r, Schema):
-                schemas[r.id] = w.register_schema(r.name, r.encoding, r.data)
-            elif isinstance(r, Channel):
-                channels[r.id] = (w.register_channel(r.topic, r.message_encoding, schemas.get(r.schema_id, 0),
-                                                     dict(r.metadata)), r.topic)
-            elif isinstance(r, Message) and r.channel_id in channels:
-                cid, topic = channels[r.channel_id]
-                w.add_message(cid, r.log_time, r.data, r.publish_time, r.sequence)
-                n += 1
-                if topic.startswith("glh/") and topic.endswith("/event"):
-                    try:
-                        tracker.on_event(codec.decode(r.data, topic, Event), r.log_time)
-                    except DecodeError:
-                        pass
-                parts = topic.split("/")
-                tracker.on_message(topic, parts[1] if parts[0] == "glh" and len(parts) > 2 else None)
-            elif isinstance(r, Metadata) and r.name != EPISODES_METADATA:
-                w.add_metadata(r.name, dict(r.metadata))
-            elif isinstance(r, Attachment):
-                w.add_attachment(r.create_time, r.log_time, r.name, r.media_type, r.data)
-        w.add_metadata(EPISODES_METADATA, tracker.to_metadata())
-        w.add_metadata(RECOVERED_METADATA, {"source": src.name, "messages": str(n),
-                                            "source_complete": str(f.complete).lower(),
-                                            "source_bytes": str(src.stat().st_size)})
-        w.finish()
-    return RecoverResult(src, out, n, len(channels), len(tracker.episodes), f.complete, src.stat().st_size)
+        try:
+            w.start(profile=PROFILE, library=f"glh-recorder {software_version()} (recover)")
+            for name, meta in f.metadata.items():
+                if name not in (EPISODES_METADATA, RECOVERED_METADATA):
+                    w.add_metadata(name, dict(meta))
+
+            def schema(sid: int, sc: Schema) -> None:
+                if sid not in schemas:
+                    schemas[sid] = w.register_schema(sc.name, sc.encoding, sc.data)
+
+            def channel(ch: Channel) -> None:
+                if ch.id not in channels:
+                    if ch.schema_id and ch.schema_id not in schemas and ch.schema_id in f.schemas:
+                        schema(ch.schema_id, f.schemas[ch.schema_id])
+                    channels[ch.id] = (w.register_channel(ch.topic, ch.message_encoding,
+                                                          schemas.get(ch.schema_id, 0), dict(ch.metadata)), ch.topic)
+
+            for sid, sc in f.schemas.items():  # the summary's (complete files): channels survive damaged chunks
+                schema(sid, sc)
+            for ch in f.channels.values():
+                channel(ch)
+            orphans: dict[int, list[int]] = {}
+            for rec in f.records():
+                kind = rec[0]
+                if kind == "s":
+                    schema(rec[1].id, rec[1])
+                elif kind == "c":
+                    channel(rec[1])
+                elif kind == "att":
+                    a = rec[1]
+                    w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+                elif kind == "m":
+                    _k, cid, seq, log_ns, pub_ns, data = rec
+                    if cid not in channels:
+                        o = orphans.setdefault(cid, [0, log_ns, log_ns])
+                        o[0], o[2] = o[0] + 1, log_ns
+                        continue
+                    new_id, topic = channels[cid]
+                    w.add_message(new_id, log_ns, data, pub_ns, seq)
+                    n += 1
+                    if topic.startswith("glh/") and topic.endswith("/event"):
+                        try:
+                            tracker.on_event(codec.decode(data, topic, Event), log_ns)
+                        except DecodeError:
+                            pass
+                    parts = topic.split("/")
+                    tracker.on_message(topic, parts[1] if parts[0] == "glh" and len(parts) > 2 else None)
+            for cid, (cnt, a, b) in orphans.items():
+                f._damaged(Damage(src, 0, 0, f"channel {cid} was defined in an unreadable part", a, b, cnt))
+            w.add_metadata(EPISODES_METADATA, tracker.to_metadata())
+            w.add_metadata(RECOVERED_METADATA, {
+                "source": src.name, "messages": str(n), "source_complete": str(f.complete).lower(),
+                "source_bytes": str(f.size), "damage": json.dumps([d.as_dict() for d in f.damage])})
+            w.finish()
+        except OSError as e:
+            raise RecorderError(f"writing {out} failed: {e.strerror or e}") from None
+    return RecoverResult(src, out, n, len(channels), len(tracker.episodes), f.complete, f.size, list(f.damage))
 
 
 __all__ = ["recover", "RecoverResult", "default_output", "MCAP_MAGIC"]

@@ -2,22 +2,40 @@
 
     glh record --out recordings/ --rig demo --duration 60
 
-The Zenoh callback only appends (key, payload, receive time, timestamp) to a deque; the
-writer loop drains it in this thread, so a slow disk never stalls the bus and
-nothing is dropped on the recorder's side. Files are named
+The Zenoh callback only appends (key, payload, receive time, timestamp) to a
+bounded queue (`Inbox`); the writer loop drains it in this thread, so a slow
+disk never stalls the bus. Overflow policy, in payload bytes (+200 bytes
+bookkeeping per message; `--queue-mb`, default 128):
+
+* below half the bound everything is queued;
+* above half, payloads that fail the header check (garbage, wrong types,
+  foreign schema), keys outside the contract and best-effort traffic
+  (congestion control DROP) are *shed*: counted per key, one rate-limited
+  warning line per key per second, and the totals go into the MCAP's
+  `glh.recorder` metadata and the final line;
+* reliable traffic (congestion control BLOCK: glove samples, targets,
+  commands) is never shed: at the full bound the callback waits for room, so
+  Zenoh's own backpressure reaches the publisher instead of the recorder's
+  memory growing.
+
+Memory: RSS stays under the idle RSS + 1.5 x `--queue-mb` + 64 MB (measured
+with `glh bench flood`: 114 -> 209 MB peak over a 60 s, 52k msg/s garbage
+flood with the default 128 MB bound; the queue peaked at 64 MB).
+On SIGINT/SIGTERM the backlog is written for at most `shutdown_s` (1.5 s);
+what is still queued then is counted as `unwritten` (reported, never silent),
+and both files are finalised. Files are named
 `<prefix>-<YYYYmmdd-HHMMSS>-<part>.mcap` (prefix: the rig, or `glh`) and
 rotate by size or duration between two messages, so no message straddles a
 boundary; episodes and seq tracking continue into the next part. Seq gaps
 are tracked per publisher (the Zenoh id in each sample's timestamp), so two
 inference hosts publishing the same target key are not counted as gaps. A status
 line on stderr every second: rate, totals, gaps, flagged, backlog, file size.
-SIGINT/SIGTERM stop the loop; the backlog is written and both files are
-finalised before returning.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 import threading
@@ -29,7 +47,13 @@ from typing import Literal
 
 from protocol import keys
 from protocol.errors import ConfigError
-from recorder.writer import RecorderError, SessionWriter, WriterStats
+from protocol.ratelog import RateLimitedLog
+from recorder.writer import OTHER, RecorderError, SessionWriter, WriterStats, check_header
+
+#: bookkeeping bytes counted per queued message on top of its payload (tuple, bytes object, timestamp)
+ENTRY_OVERHEAD = 200
+#: distinct keys in the shed counters (the rest under OTHER)
+MAX_SHED_KEYS = 1024
 
 log = logging.getLogger("glh.record")
 
@@ -50,6 +74,8 @@ class RecordConfig:
     duration_s: float | None = None
     max_messages: int | None = None
     flush_every_s: float = 0.5
+    queue_mb: float = 128.0  # bound of the receive queue (payload bytes + bookkeeping)
+    shutdown_s: float = 1.5  # at most this long writing the backlog after a stop
     prefix: str | None = None
     metadata: dict[str, str] = field(default_factory=dict)
     attachments: dict[str, bytes] = field(default_factory=dict)
@@ -67,6 +93,8 @@ class RecordConfig:
                         ("--duration", self.duration_s), ("--max-messages", self.max_messages)):
             if v is not None and v <= 0:
                 raise ConfigError(f"{name} {v}: must be positive")
+        if not 1 <= self.queue_mb <= 65536:
+            raise ConfigError(f"--queue-mb {self.queue_mb}: use 1..65536 MB")
         if not 0.01 <= self.flush_every_s <= 1.0:
             raise ConfigError(f"--flush {self.flush_every_s}: use 0.01..1 s (crash recovery keeps all but the last)")
         if self.out_dir.exists() and not self.out_dir.is_dir():
@@ -91,8 +119,85 @@ class RecordResult:
     flagged: int = 0
     gaps: int = 0
     missing: int = 0
+    jumps: int = 0
     rrd_skipped: int = 0
+    shed: int = 0  # shed by the overflow policy (module docstring)
+    unwritten: int = 0  # still queued when the shutdown deadline passed
+    peak_queue_mb: float = 0.0
     error: str | None = None
+
+
+class Inbox:
+    """The bounded queue between the Zenoh callback and the writer loop; the overflow policy is in the module
+    docstring. `put` runs on Zenoh's threads, `pop` on the writer's."""
+
+    def __init__(self, max_bytes: int, warn: RateLimitedLog | None = None):
+        self.max_bytes, self.soft_bytes = max_bytes, max_bytes // 2
+        self._q: deque[tuple[str, bytes, int, object]] = deque()
+        self._cond = threading.Condition(threading.Lock())
+        self.bytes = 0
+        self.peak_bytes = 0
+        self.waiting = 0  # callbacks waiting for room (reliable traffic at the bound)
+        self.waited = 0  # times a callback had to wait
+        self.closing = False
+        self.shed = 0
+        self.shed_by_key: dict[str, int] = {}
+        self.warn = warn or RateLimitedLog(log)
+
+    def __len__(self) -> int:
+        return len(self._q)
+
+    def put(self, key: str, payload: bytes, t_ns: int, ts: object, reliable: bool) -> bool:
+        """Queue one sample, or shed it (-> False) when over half the bound and it is not reliable and valid."""
+        cost = len(payload) + ENTRY_OVERHEAD
+        if self.bytes + cost > self.soft_bytes:  # unlocked read: approximate is fine for a threshold
+            why = None
+            if not reliable:
+                why = "best-effort message"
+            else:
+                reason = check_header(payload, key).reason
+                if reason is not None:
+                    why = "malformed message"
+            if why is not None:
+                with self._cond:
+                    self.shed += 1
+                    k = key if key in self.shed_by_key or len(self.shed_by_key) < MAX_SHED_KEYS else OTHER
+                    self.shed_by_key[k] = self.shed_by_key.get(k, 0) + 1
+                self.warn(why, key, f"recorder queue over {self.soft_bytes / 1e6:.0f} MB: shed")
+                return False
+        with self._cond:
+            if self.bytes + cost > self.max_bytes and not self.closing:
+                self.waited += 1
+                self.waiting += 1
+                try:
+                    while self.bytes + cost > self.max_bytes and not self.closing:
+                        self._cond.wait(0.05)
+                finally:
+                    self.waiting -= 1
+            self._q.append((key, payload, t_ns, ts))
+            self.bytes += cost
+            if self.bytes > self.peak_bytes:
+                self.peak_bytes = self.bytes
+        return True
+
+    def pop(self, n: int) -> list[tuple[str, bytes, int, object]]:
+        """Up to n queued samples, oldest first."""
+        with self._cond:
+            out = []
+            q = self._q
+            while q and len(out) < n:
+                item = q.popleft()
+                self.bytes -= len(item[1]) + ENTRY_OVERHEAD
+                out.append(item)
+            if self.waiting:
+                self._cond.notify_all()
+        return out
+
+    def close(self) -> None:
+        """Stop making callbacks wait (shutdown): whatever arrives now is queued."""
+        with self._cond:
+            self.closing = True
+            self._cond.notify_all()
 
 
 class _Session:
@@ -142,13 +247,15 @@ class _Session:
         r.flagged += s.flagged
         r.gaps += s.gaps
         r.missing += s.missing
+        r.jumps += s.jumps
         r.rrd_skipped += s.rrd_skipped
 
     def totals(self) -> WriterStats:
         s = self.writer.stats if self.writer else WriterStats()
         r = self.result
         return WriterStats(messages=r.messages + s.messages, flagged=r.flagged + s.flagged, gaps=r.gaps + s.gaps,
-                           missing=r.missing + s.missing, rrd_skipped=r.rrd_skipped + s.rrd_skipped)
+                           missing=r.missing + s.missing, rrd_skipped=r.rrd_skipped + s.rrd_skipped,
+                           jumps=r.jumps + s.jumps)
 
     def close(self) -> RecordResult:
         if self.writer is not None:
@@ -162,15 +269,22 @@ def run(cfg: RecordConfig, zargs: argparse.Namespace, stop: threading.Event | No
         status_every_s: float = 1.0, ready: threading.Event | None = None,
         progress: Progress | None = None) -> RecordResult:
     """Record until stop / duration / max_messages; raise RecorderError when the files cannot be written."""
+    import zenoh
+
     from protocol.zenoh_args import open_session
 
     stop = stop or threading.Event()
-    inbox: deque[tuple[str, bytes, int, object]] = deque()
+    inbox = Inbox(int(cfg.queue_mb * 1e6))
     now_ns = time.time_ns
+    block = (zenoh.CongestionControl.BLOCK, zenoh.CongestionControl.BLOCK_FIRST)
 
-    def on_sample(sample: object) -> None:  # zenoh thread: keep it minimal (the timestamp names the publisher)
-        inbox.append((str(sample.key_expr), sample.payload.to_bytes(), now_ns(),  # type: ignore[attr-defined]
-                      sample.timestamp))  # type: ignore[attr-defined]
+    def on_sample(sample: zenoh.Sample) -> None:  # zenoh thread: keep it minimal (the timestamp names the publisher)
+        try:
+            inbox.put(str(sample.key_expr), sample.payload.to_bytes(), now_ns(), sample.timestamp,
+                      sample.congestion_control in block)
+        except Exception as e:  # noqa: BLE001 - never let one sample escape into Zenoh's thread
+            inbox.warn("sample the recorder could not queue", str(getattr(sample, "key_expr", "?")),
+                       f"{type(e).__name__}: {e}")
 
     session = _Session(cfg)
     try:
@@ -178,8 +292,8 @@ def run(cfg: RecordConfig, zargs: argparse.Namespace, stop: threading.Event | No
             sub = z.declare_subscriber(cfg.keys, on_sample)
             # subscribed: tell supervisors (`glh up`) they may start what must be recorded from its first message
             token = z.liveliness().declare_token(keys.alive(cfg.rig or "all", "recorder"))
-            log.info("recording %s into %s (%s)", cfg.keys, cfg.out_dir,
-                     ".mcap + .rrd" if cfg.rrd else ".mcap only")
+            log.info("recording %s into %s (%s, queue bound %.0f MB)", cfg.keys, cfg.out_dir,
+                     ".mcap + .rrd" if cfg.rrd else ".mcap only", cfg.queue_mb)
             if ready is not None:
                 ready.set()
             t0 = time.monotonic()
@@ -192,9 +306,10 @@ def run(cfg: RecordConfig, zargs: argparse.Namespace, stop: threading.Event | No
                     now = time.monotonic()
                     if status_every_s and now >= t_status:
                         total = session.totals().messages
-                        print(status_line(session, total - n_status, now - t_status + status_every_s, len(inbox)),
+                        print(status_line(session, total - n_status, now - t_status + status_every_s, inbox),
                               file=sys.stderr, flush=True)
                         t_status, n_status = now + status_every_s, total
+                        inbox.warn.flush()
                     if stop.is_set() or (cfg.duration_s and now - t0 >= cfg.duration_s) or (
                             cfg.max_messages and session.totals().messages >= cfg.max_messages):
                         break
@@ -202,16 +317,35 @@ def run(cfg: RecordConfig, zargs: argparse.Namespace, stop: threading.Event | No
                         session.writer.maybe_flush()  # type: ignore[union-attr]
                         stop.wait(0.002)
             finally:
+                inbox.close()  # no callback waits any more: undeclaring cannot hang on one
+                deadline = time.monotonic() + cfg.shutdown_s
                 token.undeclare()
                 sub.undeclare()
-                _drain(inbox, session, cfg.max_messages, everything=True)
+                while len(inbox) and time.monotonic() < deadline:
+                    _drain(inbox, session, cfg.max_messages, everything=True)
+                session.result.unwritten = len(inbox)
+                if session.result.unwritten:
+                    log.warning("stopped with %d messages still queued after %.1f s of writing the backlog: "
+                                "not written (counted as unwritten)", session.result.unwritten, cfg.shutdown_s)
+                inbox.warn.flush()
+                _account_inbox(session, inbox)
                 if progress is not None:
                     progress.messages = session.totals().messages
     except RecorderError as e:
+        _account_inbox(session, inbox)
         result = _close_quietly(session)
         result.error = str(e)
         raise RecorderError(f"{e} (finalised {', '.join(p.name for p in result.files)})") from None
     return session.close()
+
+
+def _account_inbox(session: _Session, inbox: Inbox) -> None:
+    r = session.result
+    r.shed, r.peak_queue_mb = inbox.shed, inbox.peak_bytes / 1e6
+    if session.writer is not None:
+        session.writer.extra_stats.update(shed=str(inbox.shed), unwritten=str(r.unwritten),
+                                          peak_queue_mb=f"{inbox.peak_bytes / 1e6:.1f}",
+                                          shed_by_key=json.dumps(inbox.shed_by_key))
 
 
 def _close_quietly(session: _Session) -> RecordResult:
@@ -221,23 +355,23 @@ def _close_quietly(session: _Session) -> RecordResult:
         return session.result
 
 
-def _drain(inbox: deque[tuple[str, bytes, int, object]], session: _Session, max_messages: int | None,
-           everything: bool = False) -> int:
+def _drain(inbox: Inbox, session: _Session, max_messages: int | None, everything: bool = False) -> int:
+    """Write up to 5000 queued samples (a batch, so the loop stays responsive); -> how many."""
     n = 0
-    pop = inbox.popleft
-    while inbox and (everything or n < 5000):
-        if max_messages and session.totals().messages >= max_messages and not everything:
-            break
-        key, payload, t_ns, ts = pop()
+    batch = 5000
+    if max_messages and not everything:
+        batch = max(0, min(batch, max_messages - session.totals().messages))
+    for key, payload, t_ns, ts in inbox.pop(batch):
         session.write(key, payload, t_ns, None if ts is None else str(ts.get_id()))  # type: ignore[attr-defined]
         n += 1
     return n
 
 
-def status_line(session: _Session, n: int, dt_s: float, backlog: int) -> str:
+def status_line(session: _Session, n: int, dt_s: float, inbox: Inbox) -> str:
     s = session.totals()
     w = session.writer
     size = w.size_bytes / 1e6 if w else 0.0
     return (f"record {session.cfg.keys}: {n / max(dt_s, 1e-9):8.0f} msg/s  total={s.messages} gaps={s.gaps} "
-            f"(missing {s.missing}) flagged={s.flagged} rrd_skipped={s.rrd_skipped} backlog={backlog} "
+            f"(missing {s.missing}) jumps={s.jumps} flagged={s.flagged} shed={inbox.shed} "
+            f"rrd_skipped={s.rrd_skipped} backlog={len(inbox)} ({inbox.bytes / 1e6:.0f} MB) "
             f"file={w.path.name if w else '-'} {size:.1f} MB")

@@ -8,14 +8,30 @@ received on the channel of `key` (one channel per key, `message_encoding`
 "msgpack", a `jsonschema` schema per message type; `log_time` = receive time,
 `publish_time` = the message's `t_capture_ns`, or the receive time when the
 payload does not decode; the MCAP `sequence` = the receive counter of that
-channel). Nothing is dropped: a payload that fails to decode is stored on its
-channel all the same and *flagged* by an `Event(kind="error")` on the
-recorder's own channel `recorder/event` naming key, channel sequence and
-reason; a `seq` gap on a key becomes an `Event(kind="gap")` there too.
+channel).
+
+Every field of every payload is untrusted, types included: nothing a
+publisher sends makes `write` raise (only the disk can). Nothing is dropped:
+a payload on a contract key that fails its check is stored, *flagged*, on the
+recorder's channel `recorder/malformed` as a msgpack map `{key, source,
+reason, payload}` (payloads over 1 MiB keep their first 64 KiB and say so),
+counted per key and per publisher (`WriterStats.flagged_by_key`,
+`flagged_by_source`), and summarised by an `Event(kind="error")` on the
+recorder's own channel `recorder/event` at most once per key per second
+(labels `key reason count source`: `count` = payloads flagged on that key
+since the previous such event). A `seq` gap on a key becomes an
+`Event(kind="gap")` there too.
 `seq` is per publisher: `write(..., source=ID)` (the recorder passes the
 publishing session's Zenoh id from the sample's timestamp) tracks one seq per
 (key, source), so two inference hosts on the same `target` key are two
-streams, not false gaps; the gap event names the source.
+streams, not false gaps; the gap event names the source. A gap only counts
+as loss when it is plausible: a jump of more than `JUMP_SLACK` + 2 × (the
+stream's mean rate × the time since its previous message) is a `seq jumped`
+info event, counted in `jumps`, and the stream re-anchors on it, so one
+forged seq cannot claim billions of missing messages. Gap and info events are
+limited to `EVENTS_PER_S` per stream per second (the counters stay exact;
+the next event carries `suppressed`). Distinct keys are capped at
+`MAX_CHANNELS` per file; payloads on further keys go to `recorder/malformed`.
 
 Checking a payload costs either a header check (msgpack map, known schema
 that belongs on the key, version, rig, `seq`, `t_capture_ns`: ~3 µs) or the
@@ -33,6 +49,7 @@ are written first, so a recovered file still has them.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import socket
@@ -48,7 +65,7 @@ import msgpack
 from mcap.writer import CompressionType, Writer
 
 from protocol import codec, keys
-from protocol.errors import DecodeError, KeyExprError, RecorderError
+from protocol.errors import KeyExprError, RecorderError
 from protocol.messages import BY_SCHEMA, Event, Message
 from recorder.episodes import METADATA_NAME as EPISODES_METADATA
 from recorder.episodes import EpisodeTracker
@@ -59,11 +76,25 @@ log = logging.getLogger("glh.record")
 MESSAGE_ENCODING = "msgpack"
 SCHEMA_ENCODING = "jsonschema"
 RECORDER_TOPIC = "recorder/event"  # the recorder's own events: gaps, undecodable payloads, rotation
+MALFORMED_TOPIC = "recorder/malformed"  # flagged payloads, each wrapped as {key, source, reason, payload}
 SESSION_METADATA = "glh.session"
 STATS_METADATA = "glh.recorder"
 PROFILE = "glh"
 #: rig used on recorder events about keys whose rig cannot be parsed
 UNKNOWN_RIG = "unknown"
+#: distinct keys (channels) per file; payloads on more keys are stored flagged on MALFORMED_TOPIC
+MAX_CHANNELS = 4096
+#: (key, publisher) streams whose seq is tracked; the least recently started is forgotten beyond this
+MAX_STREAMS = 65536
+#: entries of the per-key / per-publisher flagged counters; the rest are counted under OTHER
+MAX_COUNTED = 1024
+OTHER = "(other)"
+#: a seq jump is plausible loss when missing <= JUMP_SLACK + 2 * rate * elapsed (see the module docstring)
+JUMP_SLACK = 1000
+#: gap / info events per stream per second before they are suppressed (counted)
+EVENTS_PER_S = 20
+#: a flagged payload over codec.MAX_PAYLOAD_BYTES keeps this many bytes on MALFORMED_TOPIC
+KEEP_OVERSIZE = 64 * 1024
 
 
 def software_version() -> str:
@@ -89,14 +120,24 @@ def check_header(payload: bytes, key: str, expect: type[Message] | None = None, 
     `expect` / `rig` are what the key implies (the writer caches them per channel); None: parsed from `key`.
     """
     try:
-        obj = msgpack.unpackb(payload, raw=False)
+        return _check_header(payload, key, expect, rig)
+    except Exception as e:  # noqa: BLE001 - hostile input of any shape is a reason, never a crash
+        return Header(None, None, None, f"unreadable header ({type(e).__name__})")
+
+
+def _check_header(payload: bytes, key: str, expect: type[Message] | None, rig: str | None) -> Header:
+    if len(payload) > codec.MAX_PAYLOAD_BYTES:
+        return Header(None, None, None, f"payload of {len(payload)} bytes exceeds {codec.MAX_PAYLOAD_BYTES}")
+    try:
+        obj = msgpack.unpackb(payload, raw=False, strict_map_key=False)
     except Exception as e:  # noqa: BLE001 - any garbage is a reason, never a crash
         return Header(None, None, None, f"not msgpack ({type(e).__name__})")
     if not isinstance(obj, dict):
         return Header(None, None, None, f"expected a msgpack map, got {type(obj).__name__}")
-    cls = BY_SCHEMA.get(obj.get("schema"))  # type: ignore[arg-type]
+    schema = obj.get("schema")
+    cls = BY_SCHEMA.get(schema) if isinstance(schema, str) else None
     if cls is None:
-        return Header(None, None, None, f"unknown schema {obj.get('schema')!r}")
+        return Header(None, None, None, f"unknown schema {_short(schema)}")
     seq, t = obj.get("seq"), obj.get("t_capture_ns")
     if rig is None:
         try:
@@ -104,26 +145,40 @@ def check_header(payload: bytes, key: str, expect: type[Message] | None = None, 
         except KeyExprError as e:
             return Header(cls, None, None, str(e))
     reason = None
-    if obj.get("v") != cls.VERSION:
-        reason = f"{cls.SCHEMA} version {obj.get('v')!r} not supported"
-    elif not (type(seq) is int and seq >= 0 and type(t) is int and t >= 0):
-        reason = f"{cls.SCHEMA}: seq / t_capture_ns missing or not non-negative integers"
+    v, msg_rig = obj.get("v"), obj.get("rig")
+    if type(v) is not int or v != cls.VERSION:
+        reason = f"{cls.SCHEMA} version {_short(v)} not supported"
+    elif not (type(seq) is int and 0 <= seq < 1 << 63 and type(t) is int and 0 <= t < 1 << 63):
+        reason = f"{cls.SCHEMA}: seq / t_capture_ns missing or not non-negative 64-bit integers"
     elif expect is not None and expect is not cls:
         reason = f"{cls.SCHEMA} does not belong on this key (expected {expect.SCHEMA})"
-    elif obj.get("rig") != rig:
-        reason = f"message rig {obj.get('rig')!r} differs from the key's rig {rig!r}"
+    elif type(msg_rig) is not str or msg_rig != rig:
+        reason = f"message rig {_short(msg_rig)} differs from the key's rig {rig!r}"
     if reason is not None:
         return Header(cls, None, None, reason)
     return Header(cls, seq, t)
+
+
+def _short(value: object, n: int = 40) -> str:
+    """repr() of an untrusted value, cut to n characters."""
+    try:
+        text = repr(value)
+    except Exception:  # noqa: BLE001
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= n else text[: n - 3] + "..."
 
 
 @dataclass
 class WriterStats:
     messages: int = 0
     bytes: int = 0
-    flagged: int = 0  # payloads stored raw that did not decode
-    gaps: int = 0  # seq gap events
-    missing: int = 0  # seq values skipped in all
+    flagged: int = 0  # payloads stored flagged on recorder/malformed (did not pass their check)
+    gaps: int = 0  # seq gaps counted as loss
+    missing: int = 0  # seq values skipped in all (plausible gaps only)
+    jumps: int = 0  # implausible seq jumps (not counted as missing)
+    events_suppressed: int = 0  # gap / info events over EVENTS_PER_S, counted not written
+    flagged_by_key: dict[str, int] = field(default_factory=dict)
+    flagged_by_source: dict[str, int] = field(default_factory=dict)
     rrd_skipped: int = 0  # messages the Rerun side skipped (did not decode)
     chunks_flushed: int = 0
     per_key: dict[str, int] = field(default_factory=dict)
@@ -136,7 +191,27 @@ class _Channel:
     known: bool = True  # the key belongs to the wire contract (its schema is known)
     cls: type[Message] | None = None  # the message type the key carries
     sequence: int = 0  # receive counter, the MCAP `sequence` field
-    last_seq: int | None = None  # the publisher's seq last seen
+
+
+@dataclass
+class _Stream:
+    """Seq tracking of one (key, publisher)."""
+
+    seq: int
+    last_ns: int  # receive time of the previous message
+    first_ns: int
+    n: int = 1  # messages seen
+    window_ns: int = 0  # start of the current event-rate window
+    events: int = 0  # events written in that window
+    suppressed: int = 0  # events suppressed since the last one written
+
+
+@dataclass
+class _ErrorWindow:
+    t_emit_ns: int
+    pending: int = 0  # flagged since the last error event
+    reason: str = ""
+    source: str = ""
 
 
 def _rig_of(key: str) -> str | None:
@@ -160,9 +235,12 @@ class SessionWriter:
         self.episodes = continue_from.episodes.carry_over() if continue_from else EpisodeTracker()
         self._channels: dict[str, _Channel] = {}
         self._schemas: dict[str, int] = {}
-        # (key, publisher) -> the seq last seen; publisher None: unknown (all such messages of a key are one stream)
-        self._last_seq: dict[tuple[str, str | None], int] = dict(continue_from._seq_state()) if continue_from else {}
+        # (key, publisher) -> its seq stream; publisher None: unknown (all such messages of a key are one stream)
+        self._streams: dict[tuple[str, str | None], _Stream] = continue_from._seq_state() if continue_from else {}
+        self._errors: dict[str, _ErrorWindow] = {}  # key -> error-event window
         self._closed = False
+        self._last_log_ns = 0  # receive time of the latest write (close-time summaries are stamped with it)
+        self.extra_stats: dict[str, str] = {}  # the service's counters (shed, ...), written into glh.recorder
         self._failed: OSError | None = None
         self._t_flush = time.monotonic()
         try:
@@ -179,6 +257,7 @@ class SessionWriter:
         for name, data in (attachments or {}).items():
             self._guard(lambda n=name, d=data: self._mcap.add_attachment(now, now, n, _media_type(n), d))
         self._recorder_channel = self._register(RECORDER_TOPIC, Event)
+        self._malformed_channel: _Channel | None = None  # registered with the first flagged payload
         self._rrd = None
         if rrd:
             from recorder.rrd import RrdSink  # rerun is imported only when an .rrd is wanted
@@ -199,41 +278,83 @@ class SessionWriter:
         """Store one payload received on `key` at `log_time_ns`; raise RecorderError when the disk fails.
 
         `source` names the publisher (its Zenoh session id) when known: seq gaps are tracked per (key, source).
+        No payload makes this raise: whatever fails its check is stored flagged (module docstring).
         """
         if self._closed:
             raise RecorderError(f"{self.path}: write after close")
-        ch = self._channels.get(key) or self._new_channel(key)
+        self._last_log_ns = log_time_ns
+        ch = self._channels.get(key)
+        if ch is None:
+            if len(self._channels) >= MAX_CHANNELS:
+                self._flag(key, payload, log_time_ns, source, f"more than {MAX_CHANNELS} distinct keys in this file")
+                return
+            ch = self._new_channel(key)
         hdr = check_header(payload, key, ch.cls, ch.rig) if ch.rig is not None else check_header(payload, key)
         if hdr.reason is not None and not ch.known:  # a key outside the contract: stored, shown raw, not an error
             self._store(ch, key, payload, log_time_ns, log_time_ns)
             if self._rrd is not None:
-                self._rrd.raw(key, payload, log_time_ns)
+                self._rrd_call(self._rrd.raw, key, payload, log_time_ns)
             self.maybe_flush()
             return
         msg: Message | None = None
         if hdr.reason is None and (self.validate or hdr.cls is Event):
             try:
                 msg = codec.decode(payload, key)
-            except DecodeError as e:
-                hdr = Header(hdr.cls, None, None, e.reason)
+            except Exception as e:  # noqa: BLE001 - DecodeError, or anything else a hostile payload provokes
+                hdr = Header(hdr.cls, None, None, getattr(e, "reason", None) or f"{type(e).__name__}: {e}")
+        if hdr.reason is not None:
+            self._flag(key, payload, log_time_ns, source, hdr.reason)
+            return
         publish_ns = hdr.t_capture_ns if hdr.t_capture_ns is not None else log_time_ns
         self._store(ch, key, payload, log_time_ns, publish_ns)
-        st = self.stats
-        if hdr.reason is not None:
-            st.flagged += 1
-            self._recorder_event(ch.rig, "error", log_time_ns, {
-                "key": key, "sequence": str(ch.sequence - 1), "reason": hdr.reason[:240]})
-        else:
-            self._check_seq(key, ch, hdr.seq, log_time_ns, source)  # type: ignore[arg-type]
-            if isinstance(msg, Event):
-                self.episodes.on_event(msg, log_time_ns)
-        if self._rrd is not None:
-            if msg is not None:
-                self._rrd.add(key, msg, log_time_ns)
-            else:
-                st.rrd_skipped += 1
-                self._rrd.skip(key, hdr.reason or "")
+        self._check_seq(key, ch, hdr.seq, log_time_ns, source)  # type: ignore[arg-type]
+        if isinstance(msg, Event):
+            self.episodes.on_event(msg, log_time_ns)
+        if self._rrd is not None and msg is not None:
+            self._rrd_call(self._rrd.add, key, msg, log_time_ns)
         self.maybe_flush()
+
+    def _flag(self, key: str, payload: bytes, log_time_ns: int, source: str | None, reason: str) -> None:
+        """Store a payload that failed its check on MALFORMED_TOPIC, count it, rate-limit its error event."""
+        st = self.stats
+        st.flagged += 1
+        src = source or ""
+        _count(st.flagged_by_key, key)
+        _count(st.flagged_by_source, src or "(unknown)")
+        kept = payload if len(payload) <= codec.MAX_PAYLOAD_BYTES else payload[:KEEP_OVERSIZE]
+        envelope = {"key": key, "source": src, "reason": reason[:240], "payload": kept}
+        if kept is not payload:
+            envelope["length"] = len(payload)
+        data = msgpack.packb(envelope, use_bin_type=True)
+        if self._malformed_channel is None:
+            self._malformed_channel = self._register(MALFORMED_TOPIC, None)
+        ch = self._malformed_channel
+        self._guard(lambda: self._mcap.add_message(ch.id, log_time_ns, data, log_time_ns, ch.sequence & 0xFFFFFFFF))
+        ch.sequence += 1
+        st.messages += 1
+        st.bytes += len(payload)
+        win_key = key if key in self._channels else OTHER
+        win = self._errors.get(win_key)
+        if win is None or log_time_ns - win.t_emit_ns >= 1_000_000_000:
+            count = 1 + (win.pending if win else 0)
+            self._errors[win_key] = _ErrorWindow(log_time_ns)
+            self._recorder_event(_rig_of(key), "error", log_time_ns, {
+                "key": key, "reason": reason[:240], "count": str(count), "source": src,
+                "malformed_sequence": str(ch.sequence - 1)})
+        else:
+            win.pending += 1
+            win.reason, win.source = reason[:240], src
+        if self._rrd is not None:
+            st.rrd_skipped += 1
+            self._rrd_call(self._rrd.skip, key, reason)
+        self.maybe_flush()
+
+    def _flush_error_windows(self, t_ns: int) -> None:
+        for key, win in self._errors.items():
+            if win.pending:
+                self._recorder_event(_rig_of(key), "error", t_ns, {
+                    "key": key, "reason": win.reason, "count": str(win.pending), "source": win.source})
+                win.pending = 0
 
     def _store(self, ch: _Channel, key: str, payload: bytes, log_time_ns: int, publish_ns: int) -> None:
         self._guard(lambda: self._mcap.add_message(ch.id, log_time_ns, payload, publish_ns, ch.sequence & 0xFFFFFFFF))
@@ -255,31 +376,60 @@ class SessionWriter:
         self._guard(self._mcap.flush)
         self.stats.chunks_flushed += 1
         if self._rrd is not None:
-            self._rrd.flush()
+            self._rrd_call(self._rrd.flush)
 
     def _check_seq(self, key: str, ch: _Channel, seq: int, log_time_ns: int, source: str | None = None) -> None:
-        last = self._last_seq.get((key, source))
-        self._last_seq[(key, source)] = seq
-        if last is None or seq == last + 1:
+        sk = (key, source)
+        stream = self._streams.get(sk)
+        if stream is None:
+            if len(self._streams) >= MAX_STREAMS:
+                del self._streams[next(iter(self._streams))]
+            self._streams[sk] = _Stream(seq, log_time_ns, log_time_ns)
+            return
+        last, elapsed_ns = stream.seq, max(0, log_time_ns - stream.last_ns)
+        span_ns = max(1, stream.last_ns - stream.first_ns)
+        rate = (stream.n - 1) / (span_ns / 1e9) if stream.n > 1 else 0.0  # the stream's mean rate so far, msg/s
+        stream.seq, stream.last_ns, stream.n = seq, log_time_ns, stream.n + 1
+        if seq == last + 1:
             return
         src = {"source": source} if source is not None else {}
         if seq > last + 1:
             missing = seq - last - 1
-            self.stats.gaps += 1
-            self.stats.missing += missing
-            self._recorder_event(ch.rig, "gap", log_time_ns, {
-                "key": key, "expected_seq": str(last + 1), "got_seq": str(seq), "missing": str(missing), **src})
+            if missing <= JUMP_SLACK + 2 * rate * elapsed_ns / 1e9:
+                self.stats.gaps += 1
+                self.stats.missing += missing
+                self._stream_event(stream, ch.rig, "gap", log_time_ns, {
+                    "key": key, "expected_seq": str(last + 1), "got_seq": str(seq), "missing": str(missing), **src})
+                return
+            self.stats.jumps += 1
+            self._stream_event(stream, ch.rig, "info", log_time_ns, {
+                "key": key, "what": "seq jumped", "last_seq": str(last), "got_seq": str(seq),
+                "rate_hz": f"{rate:.1f}", **src})
         else:  # the publisher restarted (or duplicated): note it, it is not a loss
-            self._recorder_event(ch.rig, "info", log_time_ns, {
+            self._stream_event(stream, ch.rig, "info", log_time_ns, {
                 "key": key, "what": "seq went back", "last_seq": str(last), "got_seq": str(seq), **src})
+
+    def _stream_event(self, stream: _Stream, rig: str | None, kind: str, t_ns: int, labels: dict[str, str]) -> None:
+        """A gap / info event of one stream, at most EVENTS_PER_S per second (the rest counted)."""
+        if t_ns - stream.window_ns >= 1_000_000_000:
+            stream.window_ns, stream.events = t_ns, 0
+        if stream.events >= EVENTS_PER_S:
+            stream.suppressed += 1
+            self.stats.events_suppressed += 1
+            return
+        stream.events += 1
+        if stream.suppressed:
+            labels["suppressed"] = str(stream.suppressed)
+            stream.suppressed = 0
+        self._recorder_event(rig, kind, t_ns, labels)
 
     def _recorder_event(self, rig: str | None, kind: str, t_ns: int, labels: dict[str, str]) -> None:
         ch = self._recorder_channel
-        ev = Event(rig or UNKNOWN_RIG, ch.sequence, t_ns, kind, -1, labels)
+        ev = Event(rig or UNKNOWN_RIG, ch.sequence, t_ns, kind, -1, {k: _printable(v) for k, v in labels.items()})
         self._guard(lambda: self._mcap.add_message(ch.id, t_ns, codec.encode(ev), t_ns, ch.sequence & 0xFFFFFFFF))
         ch.sequence += 1
         if self._rrd is not None:
-            self._rrd.add(RECORDER_TOPIC, ev, t_ns)
+            self._rrd_call(self._rrd.add, RECORDER_TOPIC, ev, t_ns)
 
     def _new_channel(self, key: str) -> _Channel:
         cls = None
@@ -304,8 +454,19 @@ class SessionWriter:
         cid = self._guard(lambda: self._mcap.register_channel(topic, MESSAGE_ENCODING, schema_id, meta))
         return _Channel(cid, rig)
 
-    def _seq_state(self) -> dict[tuple[str, str | None], int]:
-        return dict(self._last_seq)
+    def _seq_state(self) -> dict[tuple[str, str | None], _Stream]:
+        return {k: _Stream(v.seq, v.last_ns, v.first_ns, v.n) for k, v in self._streams.items()}
+
+    def _rrd_call(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """A call into the Rerun sink; its failures (rerun raises RuntimeError on a full disk) become RecorderError."""
+        if self._failed is not None:
+            raise RecorderError(f"{self.path}: {self._failed.strerror or self._failed}") from None
+        try:
+            return fn(*args)
+        except (RuntimeError, OSError) as e:
+            self._failed = OSError(str(e).splitlines()[0] if str(e) else type(e).__name__)
+            raise RecorderError(f"writing {self.rrd_path} failed: {self._failed} after {self.stats.messages} "
+                                f"messages; the .mcap is finalised") from None
 
     def _guard(self, fn: Callable[[], Any]) -> Any:
         if self._failed is not None:
@@ -320,29 +481,44 @@ class SessionWriter:
 
     # -- closing ---------------------------------------------------------------------------
     def close(self) -> None:
-        """Finalise the MCAP (episode index, counters, summary) and the .rrd; idempotent."""
+        """Finalise the MCAP (episode index, counters, summary) and the .rrd; idempotent.
+
+        Raises RecorderError (one line) when either file cannot be finished; the MCAP is finalised first and
+        as far as the disk allows, the .rrd is closed whatever happened to the MCAP."""
         if self._closed:
             return
         self._closed = True
+        errors: list[str] = []
         try:
             if self._failed is None:
                 st = self.stats
+                self._flush_error_windows(self._last_log_ns or time.time_ns())
                 self._guard(lambda: self._mcap.add_metadata(EPISODES_METADATA, self.episodes.to_metadata()))
                 self._guard(lambda: self._mcap.add_metadata(STATS_METADATA, {
                     "messages": str(st.messages), "bytes": str(st.bytes), "flagged": str(st.flagged),
-                    "gaps": str(st.gaps), "missing": str(st.missing), "rrd_skipped": str(st.rrd_skipped),
-                    "validate": "full" if self.validate else "header", "closed_ns": str(time.time_ns())}))
+                    "gaps": str(st.gaps), "missing": str(st.missing), "jumps": str(st.jumps),
+                    "events_suppressed": str(st.events_suppressed), "rrd_skipped": str(st.rrd_skipped),
+                    "flagged_by_key": json.dumps(st.flagged_by_key), "flagged_by_source": json.dumps(
+                        st.flagged_by_source),
+                    "validate": "full" if self.validate else "header", "closed_ns": str(time.time_ns()),
+                    **self.extra_stats}))
                 self._guard(self._mcap.finish)
-        finally:
+        except RecorderError as e:
+            errors.append(str(e))
+        try:
+            self._file.close()
+        except OSError as e:
+            if self._failed is None:
+                self._failed = e
+            errors.append(f"closing {self.path} failed: {e.strerror or e}")
+        if self._rrd is not None:
             try:
-                self._file.close()
-            except OSError as e:
-                if self._failed is None:
-                    self._failed = e
-                    raise RecorderError(f"closing {self.path} failed: {e.strerror or e}") from None
-            finally:
-                if self._rrd is not None:
-                    self._rrd.close()
+                self._rrd.close()
+            except (RuntimeError, OSError) as e:
+                first = str(e).splitlines()[0] if str(e) else type(e).__name__
+                errors.append(f"closing {self.rrd_path} failed: {first}")
+        if errors:
+            raise RecorderError("; ".join(dict.fromkeys(errors)))
 
     @property
     def size_bytes(self) -> int:
@@ -355,6 +531,19 @@ class SessionWriter:
 #: attachment file suffix -> media type
 MEDIA_TYPES: dict[str, str] = {".toml": "application/toml", ".json": "application/json", ".json5": "application/json5",
                                ".txt": "text/plain", ".md": "text/markdown", ".yaml": "application/yaml"}
+
+
+def _count(counter: dict[str, int], name: str) -> None:
+    """counter[name] += 1, with at most MAX_COUNTED names (the rest under OTHER)."""
+    if name not in counter and len(counter) >= MAX_COUNTED:
+        name = OTHER
+    counter[name] = counter.get(name, 0) + 1
+
+
+def _printable(text: str, n: int = 240) -> str:
+    """An event label from untrusted text: at most n characters, no control characters."""
+    text = str(text)[:n]
+    return text if text.isprintable() else "".join(c if c.isprintable() else "?" for c in text)
 
 
 def _media_type(name: str) -> str:

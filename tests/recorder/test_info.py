@@ -52,7 +52,7 @@ def test_counts_rates_gaps_episodes(tmp_path: Path) -> None:
     info = collect(path)
     keys = {k.key: k for k in info.keys}
     s = keys["glh/demo/glove/sample"]
-    assert s.schema == "glh.GloveSample" and s.count == 60 - 4 + 2
+    assert s.schema == "glh.GloveSample" and s.count == 60 - 4  # the 2 bad ones are stored on recorder/malformed
     assert s.gaps == 2 and s.missing == 4  # seq 10-12 and 30
     assert s.undecodable == 2 and info.undecodable == 2
     assert abs(s.longest_silence_s - 4 * PERIOD_NS / 1e9) < 1e-3  # 3 missing samples: 4 periods of silence
@@ -60,8 +60,8 @@ def test_counts_rates_gaps_episodes(tmp_path: Path) -> None:
     assert keys["glh/demo/event"].count == 2 and RECORDER_TOPIC in keys
     (ep,) = info.episodes
     assert (ep["object"], ep["grasp_mode"], ep["demonstrator"], ep["success"]) == ("jar", "side", "d1", "true")
-    # messages received on the sample key while open (the index counts the 2 undecodable ones too)
-    assert ep["samples"] == 58 and abs(ep["duration_s"] - 61 * PERIOD_NS / 1e9) < 1e-6
+    # messages stored on the sample key while open (flagged ones are on recorder/malformed)
+    assert ep["samples"] == 56 and abs(ep["duration_s"] - 61 * PERIOD_NS / 1e9) < 1e-6
     (f,) = info.files
     assert f.complete and f.compression == "zstd" and f.chunks and f.chunks > 1
     assert f.uncompressed_bytes > 0 and f.bytes == path.stat().st_size

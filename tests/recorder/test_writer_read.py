@@ -100,26 +100,108 @@ def test_third_party_reader_sees_channels_schemas_metadata(tmp_path: Path) -> No
         assert first.log_time - first.publish_time == 500  # publish_time = t_capture_ns
 
 
-def test_undecodable_payload_is_stored_raw_and_flagged(tmp_path: Path) -> None:
+def test_undecodable_payload_is_stored_flagged(tmp_path: Path) -> None:
     path = tmp_path / "bad.mcap"
     good = codec.encode(every_message("r1", T0)[0])
-    bad_range = good.replace(b"hand-15.5cm-left", b"hand-15.5cm-lefX")  # still decodes: sanity
-    nan = bytearray(good)
     with SessionWriter(path, validate=True) as w:
         w.write("glh/r1/glove/sample", good, T0)
-        w.write("glh/r1/glove/sample", b"\xc1 not msgpack", T0 + 1)
-        w.write("glh/r1/target", good, T0 + 2)  # a GloveSample on the target key
+        w.write("glh/r1/glove/sample", b"\xc1 not msgpack", T0 + 1, source="p1")
+        w.write("glh/r1/target", good, T0 + 2, source="p2")  # a GloveSample on the target key
         w.write("glh/r1/glove/raw/imu", b"\x93\x01\x02\x03", T0 + 3)  # unknown key: stored, not an error
     assert w.stats.flagged == 2 and w.stats.messages == 4
+    assert w.stats.flagged_by_key == {"glh/r1/glove/sample": 1, "glh/r1/target": 1}
+    assert w.stats.flagged_by_source == {"p1": 1, "p2": 1}
     rec = Recording(path)
     raw = [(k, p) for k, _l, _p, p in rec.raw_messages()]
-    assert ("glh/r1/glove/sample", b"\xc1 not msgpack") in raw and ("glh/r1/target", good) in raw
+    assert raw == [("glh/r1/glove/sample", good), ("glh/r1/glove/raw/imu", b"\x93\x01\x02\x03")]
+    flagged = [(k, src, p) for k, _t, src, _r, p in rec.malformed()]
+    assert flagged == [("glh/r1/glove/sample", "p1", b"\xc1 not msgpack"), ("glh/r1/target", "p2", good)]
     errors = [m for _k, _t, m in rec.messages(RECORDER_TOPIC) if m.kind == "error"]
-    assert [(e.labels["key"], e.labels["sequence"]) for e in errors] == [("glh/r1/glove/sample", "1"),
-                                                                        ("glh/r1/target", "0")]
+    assert [(e.labels["key"], e.labels["count"], e.labels["source"]) for e in errors] == [
+        ("glh/r1/glove/sample", "1", "p1"), ("glh/r1/target", "1", "p2")]
     assert "not msgpack" in errors[0].labels["reason"]
-    assert len(list(rec.messages("glh/r1/**"))) == 1 and rec.skipped == 3  # + the unknown key
-    assert bad_range and nan
+    assert len(list(rec.messages("glh/r1/**"))) == 1 and rec.skipped == 1  # the unknown key
+
+
+HOSTILE = [
+    {"schema": [1], "v": 1},  # the 13-byte message that killed the recorder
+    {"schema": {"a": 1}, "v": 1}, {"schema": "glh.GloveSample", "v": [1]}, {"schema": "glh.GloveSample", "v": 1.0},
+    {"schema": "glh.GloveSample", "v": 1, "rig": "r1", "seq": 1.5, "t_capture_ns": 1},
+    {"schema": "glh.GloveSample", "v": 1, "rig": "r1", "seq": 2 ** 64 - 1, "t_capture_ns": 1},
+    {"schema": "glh.GloveSample", "v": 1, "rig": ["r1"], "seq": 1, "t_capture_ns": 1},
+    {"schema": "glh.GloveSample", "v": 1, "rig": "r1", "seq": -1, "t_capture_ns": 1},
+    {"schema": "glh.GloveSample", "v": 1, "rig": "r1", "seq": True, "t_capture_ns": 1},
+    {"schema": "glh.GloveSample", "v": 1, "rig": "r1", "seq": 1, "t_capture_ns": float("nan")},
+    {1: 2}, [1, 2, 3], "text", None, {"schema": "glh.Event", "v": 1, "rig": "r1", "seq": 0, "t_capture_ns": 1,
+                                      "kind": ["start"], "episode": "x", "labels": [1]},
+]
+
+
+@pytest.mark.parametrize("validate", [True, False])
+def test_hostile_payloads_are_stored_flagged_and_counted(tmp_path: Path, validate: bool) -> None:
+    """Wrong types in every header field, non-maps, oversize, garbage: stored flagged, counted, never raising;
+    the error events are one per key per second with counts that add up."""
+    import msgpack
+
+    path = tmp_path / "hostile.mcap"
+    payloads = [msgpack.packb(h, use_bin_type=True) for h in HOSTILE] + [b"", b"\xff" * 100, b"\x00" * (2 << 20)]
+    keys = ["glh/r1/glove/sample", "glh/r1/target", "glh/r1/event", "glh/r1/command"]
+    sent = 0
+    with SessionWriter(path, validate=validate) as w:
+        for rnd in range(3):
+            for i, p in enumerate(payloads):
+                for k in keys:
+                    w.write(k, p, T0 + rnd * 10**9 + i * 1000, source=f"src{i % 2}")
+                    sent += 1
+        w.write(keys[0], codec.encode(every_message("r1", T0)[0]), T0 + 5 * 10**9)
+    assert w.stats.flagged == sent and w.stats.messages == sent + 1
+    assert sum(w.stats.flagged_by_key.values()) == sum(w.stats.flagged_by_source.values()) == sent
+    assert w.stats.flagged_by_source == {"src0": sent // 2 + (sent % 2), "src1": sent // 2}
+    rec = Recording(path)
+    got = list(rec.malformed())
+    assert len(got) == sent
+    assert next(len(p) for _k, _t, _s, r, p in got if "exceeds" in r) == 64 * 1024  # oversize: the head is kept
+    errors = [m for _k, _t, m in rec.messages(RECORDER_TOPIC) if m.kind == "error"]
+    assert len(errors) <= 3 * len(keys) + len(keys)  # one per key per second (+ the close summary)
+    assert sum(int(e.labels["count"]) for e in errors) == sent
+    assert [m.seq for _k, _t, m in rec.messages(keys[0])] == [0]
+
+
+def test_forged_seq_jump_is_not_counted_as_missing(tmp_path: Path) -> None:
+    """A publisher jumping its seq by billions is a suspicious jump, not billions of missing messages; a real
+    gap at the stream's rate still counts."""
+    m = every_message("r1", T0)[0]
+    with SessionWriter(tmp_path / "j.mcap") as w:
+        t = T0
+        for seq in (*range(0, 30), 31_999_991_778, 31_999_991_779, 5, 6, 7, 10):
+            m.seq, t = seq, t + 66_000_000  # 15 Hz
+            w.write("glh/r1/glove/sample", codec.encode(m), t, source="a")
+    assert (w.stats.gaps, w.stats.missing, w.stats.jumps) == (1, 2, 1)
+    evs = [e.labels for _k, _t, e in Recording(tmp_path / "j.mcap").messages(RECORDER_TOPIC)]
+    assert [e.get("what", "gap") for e in evs] == ["seq jumped", "seq went back", "gap"]
+
+
+def test_gap_events_are_rate_limited_but_counted(tmp_path: Path) -> None:
+    m = every_message("r1", T0)[0]
+    with SessionWriter(tmp_path / "g.mcap") as w:
+        for i in range(200):  # every other seq lost, 200 messages within 0.2 s
+            m.seq = 2 * i
+            w.write("glh/r1/glove/sample", codec.encode(m), T0 + i * 1_000_000, source="a")
+    assert (w.stats.gaps, w.stats.missing) == (199, 199)
+    gaps = [e for _k, _t, e in Recording(tmp_path / "g.mcap").messages(RECORDER_TOPIC) if e.kind == "gap"]
+    assert len(gaps) == 20 and w.stats.events_suppressed == 179
+
+
+def test_distinct_keys_are_capped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import recorder.writer as writer
+
+    monkeypatch.setattr(writer, "MAX_CHANNELS", 8)
+    with SessionWriter(tmp_path / "k.mcap") as w:
+        for i in range(20):
+            w.write(f"glh/r1/x/k{i}", b"raw", T0 + i)
+    rec = Recording(tmp_path / "k.mcap")
+    assert len({k for k, *_ in rec.raw_messages()}) == 8
+    assert [k for k, *_ in rec.malformed()] == [f"glh/r1/x/k{i}" for i in range(8, 20)]
 
 
 def test_gap_and_restart_events(tmp_path: Path) -> None:

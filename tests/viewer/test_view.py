@@ -58,9 +58,10 @@ def test_truncated_and_unknown_keys(session: Path, tmp_path: Path, caplog: pytes
     assert "truncated" in caplog.text
     _verify(tmp_path / "cut.rrd")
     odd = tmp_path / "odd.mcap"
-    with SessionWriter(odd) as w:
+    with SessionWriter(odd, validate=False) as w:  # header check only: a NaN payload is stored on its key
         w.write("glh/demo/custom/thing", b"\x81\xa1a\x01", 1_000)
-        bad = codec.encode(GloveSample.example("demo")).replace(b"glh.GloveSample", b"glh.GloveSampl3")
+        bad = codec.encode(GloveSample.example("demo")).replace(np.float32(0.03).tobytes(),
+                                                                np.float32(np.nan).tobytes(), 1)
         w.write("glh/demo/glove/sample", bad, 2_000)
         w.write("glh/demo/glove/sample", codec.encode(GloveSample.example("demo", seq=1)), 3_000)
     assert cli.main([str(odd), "--save", str(tmp_path / "odd.rrd")]) == 0
