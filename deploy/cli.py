@@ -13,6 +13,8 @@ from __future__ import annotations
 import importlib
 import sys
 
+from protocol.errors import GlhError
+
 #: command -> ("module:function", one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "up": ("deploy.up:main", "this machine's services, supervised: router, recorder + sim world, TK-STGN, hand "
@@ -58,6 +60,10 @@ def usage() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    if argv is None:  # a real process: a supervisor (glh up) may want it to die with it
+        from deploy.procs import die_with_parent
+
+        die_with_parent()
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(usage())
@@ -88,6 +94,9 @@ def run_entry(target: str, argv: list[str], prog: str) -> int:
         return int(entry(argv) or 0)
     except KeyboardInterrupt:
         return 130
+    except GlhError as e:  # a command that let one escape still ends in one line
+        print(f"{prog}: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -12,8 +12,17 @@ the loop with `--driver sim`, and the recorder writes everything to `--out` (./r
 One live status line per service and a running success rate; at the end a summary per object
 (success, FEM-AT, FEM-KE, FEM-MAE, S-Time, P-Time) and the command to replay the session.
 A child that dies is restarted with exponential backoff (1 s, 2 s, 4 s, … at most 10 s) and the
-event is recorded; Ctrl-C or SIGTERM stops everything (children get SIGINT, then SIGKILL after
-10 s), files are finalised and hands left in their safe state.
+event is recorded; Ctrl-C or SIGTERM stops everything, last started first (children get SIGINT,
+then SIGKILL after 10 s; a second Ctrl-C sends SIGTERM and waits 2 s more, a third kills), files
+are finalised and hands left in their safe state. glh up never exits before its children: each
+child runs in its own process group (the terminal's Ctrl-C reaches glh up, which stops them in
+order) and gets SIGTERM from the kernel if glh up dies, even by SIGKILL.
+
+Networking: the router listens on tcp/127.0.0.1:PORT (`--port`, default 7447; `--port 0` picks a
+free one, for a second `glh up` on the same machine) and every child connects there with
+multicast scouting off, so two `glh up` never mix. The Zenoh flags (`--mode`, `--connect`,
+`--listen`, `--zenoh-config`, `--no-multicast`) are passed to every child but the router and
+used by glh up's own session; `--connect` replaces the local router endpoint.
 """
 
 from __future__ import annotations
@@ -29,17 +38,18 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from deploy.procs import spawn_glh, stop_all
+from deploy.procs import free_port, port_free, port_holder, signal_all, spawn_glh
 from protocol import codec, keys
 from protocol.config import read_toml
 from protocol.errors import ConfigError, DecodeError, GlhError
 from protocol.messages import Event
-from protocol.shutdown import stop_on_signals
-from protocol.zenoh_args import DEFAULT_ENDPOINT, open_session, zenoh_args
+from protocol.zenoh_args import add_zenoh_args, default_endpoint, open_session, zenoh_argv
 
 DEFAULT_CONFIG = Path(__file__).with_name("local.toml")
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "inference" / "models" / "tk-stgn-sim.pt"
 STOP_GRACE_S = 10.0
+ESCALATE_GRACE_S = 2.0  # after a second Ctrl-C: SIGTERM, then this long before SIGKILL
+READY_TIMEOUT_S = 120.0
 MAX_BACKOFF_S = 10.0
 RESTART = ("always", "on-failure")
 MODES = ("sim", "synthetic")
@@ -122,10 +132,17 @@ class Child:
     done: bool = False  # exited 0 with restart = on-failure
     status: str = "starting"
     tail: deque = field(default_factory=lambda: deque(maxlen=20))
+    reader: threading.Thread | None = None
 
     def start(self) -> None:
-        self.proc = spawn_glh(*self.argv, bufsize=1)
-        threading.Thread(target=self._read, args=(self.proc,), daemon=True).start()
+        # own process group: the terminal's Ctrl-C goes to glh up only, which stops children in order;
+        # die_with_parent: the kernel sends SIGTERM if glh up dies without stopping them (SIGKILL)
+        self.proc = spawn_glh(*self.argv, bufsize=1, die_with_parent=True, process_group=0)
+        self.reader = threading.Thread(target=self._read, args=(self.proc,), daemon=True)
+        self.reader.start()
+
+    def last(self) -> str:
+        return self.tail[-1] if self.tail else "(no output)"
 
     def _read(self, proc: subprocess.Popen) -> None:
         for line in proc.stderr:  # type: ignore[union-attr]
@@ -135,28 +152,69 @@ class Child:
                 self.status = line
 
 
+class Signals:
+    """SIGINT/SIGTERM for a supervisor: the first sets `stop`, each one counts (escalation while stopping)."""
+
+    def __init__(self, install: bool = True) -> None:
+        self.stop = threading.Event()
+        self.count = 0
+        if install and threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, self._handler)
+            signal.signal(signal.SIGTERM, self._handler)
+
+    def _handler(self, signum: int, frame: object) -> None:
+        self.count += 1
+        self.stop.set()
+
+
 class Supervisor:
     """Start children in order, restart the ones that fail, stop them all in reverse order."""
 
-    def __init__(self, children: list[Child], on_event=None, wait_ready=None):
+    def __init__(self, children: list[Child], on_event=None, wait_ready=None, signals: Signals | None = None):
         self.children = children
         self.wait_ready = wait_ready or (lambda key: True)
         self.events: list[str] = []
         self.on_event = on_event or (lambda child, text: None)
         self.lock = threading.Lock()
+        self.signals = signals or Signals(install=False)
 
     def __enter__(self) -> Supervisor:
         try:
             for i, c in enumerate(self.children):
                 for before in self.children[:i]:
-                    if before.ready and not self.wait_ready(before.ready):
-                        raise GlhError(f"{before.name} did not become ready ({before.ready}); "
-                                       f"its last words: {before.tail[-1] if before.tail else 'none'}")
+                    if before.ready and not self._ready(before):
+                        if self.signals.stop.is_set():
+                            return self  # Ctrl-C while starting: the caller's loop ends at once
+                        raise GlhError(f"{before.name} did not become ready ({before.ready}) within "
+                                       f"{READY_TIMEOUT_S:.0f} s; its last line: {before.last()}")
+                if self.signals.stop.is_set():
+                    return self
                 c.start()
         except BaseException:
             self.__exit__()
             raise
         return self
+
+    def _ready(self, c: Child) -> bool:
+        """Wait for c's liveliness key; a child that exits meanwhile fails at once (with its last line)."""
+        t_end = time.monotonic() + READY_TIMEOUT_S
+        while time.monotonic() < t_end and not self.signals.stop.is_set():
+            if c.proc is not None and c.proc.poll() is not None:
+                if c.reader is not None:
+                    c.reader.join(1.0)
+                self._fail_on_busy_port(c)
+                raise GlhError(f"{c.name} exited with code {c.proc.returncode} before it was ready; "
+                               f"its last line: {c.last()}")
+            if self.wait_ready(c.ready):
+                return True
+        return False
+
+    @staticmethod
+    def _fail_on_busy_port(c: Child) -> None:
+        line = next((t for t in reversed(c.tail) if "already in use" in t), None)
+        if line is not None:  # restarting cannot help: say it once
+            raise GlhError(f"{c.name} cannot listen: {line[:200]}; stop what holds the port or choose "
+                           f"another with --port")
 
     def poll(self) -> None:
         now = time.monotonic()
@@ -171,6 +229,10 @@ class Supervisor:
                 code = c.proc.poll()
                 if code is None:
                     continue
+                if c.reader is not None:
+                    c.reader.join(1.0)  # its last lines
+                if code != 0:
+                    self._fail_on_busy_port(c)
                 if code == 0 and c.restart == "on-failure":
                     c.done, c.status = True, f"finished: {c.status}"
                     continue
@@ -189,8 +251,40 @@ class Supervisor:
         return bool(group) and all(c.done for c in group)
 
     def __exit__(self, *exc: object) -> None:
-        with self.lock:  # last started, first stopped: SIGINT lets each finalise files and leave hands safe
-            stop_all((c.proc for c in reversed(self.children)), signal.SIGINT, STOP_GRACE_S)
+        """Last started, first stopped: SIGINT lets each finalise files and leave hands safe.
+
+        Waits for every child; a further Ctrl-C/SIGTERM while waiting sends SIGTERM and shortens the
+        wait to ESCALATE_GRACE_S, a third kills; whatever outlives the grace is killed.
+        """
+        with self.lock:
+            procs = [c.proc for c in reversed(self.children) if c.proc is not None]
+            signal_all(procs, signal.SIGINT)
+            seen = base = self.signals.count
+            deadline = time.monotonic() + STOP_GRACE_S
+            while any(p.poll() is None for p in procs):
+                if self.signals.count > seen:
+                    seen = self.signals.count
+                    left = [p for p in procs if p.poll() is None]
+                    if seen - base >= 2:
+                        print(f"glh up: killing {len(left)} process(es)", file=sys.stderr, flush=True)
+                        signal_all(left, signal.SIGKILL)
+                    else:
+                        print(f"glh up: stopping {len(left)} process(es) (SIGTERM; Ctrl-C again kills)",
+                              file=sys.stderr, flush=True)
+                        signal_all(left, signal.SIGTERM)
+                        deadline = min(deadline, time.monotonic() + ESCALATE_GRACE_S)
+                if time.monotonic() >= deadline:
+                    signal_all(procs, signal.SIGKILL)
+                for p in procs:
+                    if p.poll() is None:
+                        try:
+                            p.wait(0.05)
+                        except subprocess.TimeoutExpired:
+                            pass
+                        break
+            for c in self.children:
+                if c.reader is not None:
+                    c.reader.join(1.0)
 
 
 # ---- what the foreground shows ----------------------------------------------------------------
@@ -270,13 +364,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=15.0, help="model / control rate in Hz (default: 15)")
     p.add_argument("--seed", type=int, default=0, help="seed of the first rig (default: 0)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--port", type=int, default=None,
+                   help=f"the local router's port on 127.0.0.1 (default: {_default_port()}; 0: a free one)")
+    add_zenoh_args(p)
     return p
+
+
+def _default_port() -> int:
+    try:
+        return int(default_endpoint().rsplit(":", 1)[1])
+    except (IndexError, ValueError):
+        return 7447
+
+
+def _busy(port: int) -> str:
+    holder = port_holder(port)
+    return (f"port {port} on 127.0.0.1 is already in use{f' by {holder}' if holder else ''} "
+            f"(another glh up or glh router?); stop it, or choose another port: --port 0 picks a free one")
 
 
 def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
     if not 1 <= a.rigs <= 64:
         print("glh up: --rigs: use 1..64", file=sys.stderr)
+        return 2
+    if a.port is not None and not 0 <= a.port <= 65535:
+        print("glh up: --port: use 0..65535", file=sys.stderr)
         return 2
     mode = "sim" if a.sim else "synthetic"
     if a.sim and not a.checkpoint.exists():
@@ -295,57 +408,82 @@ def main(argv: list[str] | None = None) -> int:
     except (GlhError, ValueError) as e:
         print(f"glh up: {e}", file=sys.stderr)
         return 2
+    port = free_port() if a.port == 0 else (a.port if a.port is not None else _default_port())
+    endpoint = f"tcp/127.0.0.1:{port}"
+    has_router = any(c.argv[0] == "router" for c in children)
+    if has_router and not port_free(port):
+        print(f"glh up: {_busy(port)}", file=sys.stderr)
+        return 1
+    # the router listens on the port; everyone else gets the Zenoh flags, connecting to it unless told otherwise
+    zargs = argparse.Namespace(**{k: getattr(a, k) for k in ("mode", "connect", "listen", "zenoh_config")},
+                               no_multicast=a.no_multicast or not a.zenoh_config)
+    if not zargs.connect and not a.zenoh_config:
+        zargs.connect = [endpoint]
+    for c in children:
+        c.argv += ["--listen", endpoint, "--no-multicast"] if c.argv[0] == "router" else zenoh_argv(zargs)
     a.out.mkdir(parents=True, exist_ok=True)
-    stop = stop_on_signals()
+    sig = Signals()
+    stop = sig.stop
     t_wall = time.time()
-    print(f"glh up: {mode}: {', '.join(c.name for c in children)} on {DEFAULT_ENDPOINT}; Ctrl-C stops",
+    print(f"glh up: {mode}: {', '.join(c.name for c in children)} on {endpoint}; Ctrl-C stops",
           file=sys.stderr)
     board = Scoreboard(rigs)
     tty = sys.stdout.isatty()
-    with open_session(zenoh_args()) as session:
-        session.declare_subscriber(keys.event("*"), lambda s: board.on_event(str(s.key_expr), s.payload.to_bytes()))
-        seq = [0]
+    sup: Supervisor | None = None
+    try:
+        with open_session(zargs, stop=stop) as session:
+            session.declare_subscriber(keys.event("*"),
+                                       lambda s: board.on_event(str(s.key_expr), s.payload.to_bytes()))
+            seq = [0]
 
-        def record_crash(child: Child, text: str) -> None:
-            rig = child.rig or rigs[0]
-            session.put(keys.event(rig), codec.encode(Event(rig, seq[0], time.time_ns(), "error", -1,
-                                                            {"service": child.name, "what": text[:240]})))
-            seq[0] += 1
+            def record_crash(child: Child, text: str) -> None:
+                rig = child.rig or rigs[0]
+                session.put(keys.event(rig), codec.encode(Event(rig, seq[0], time.time_ns(), "error", -1,
+                                                                {"service": child.name, "what": text[:240]})))
+                seq[0] += 1
 
-        from viewer.monitor import Monitor
+            from viewer.monitor import Monitor
 
-        mon = Monitor()
-        session.declare_subscriber(keys.glove_sample("*"), lambda s: mon.on_payload(str(s.key_expr),
-                                                                                    s.payload.to_bytes()))
-        def wait_ready(key: str, timeout_s: float = 120.0) -> bool:
-            t_end = time.monotonic() + timeout_s
-            while time.monotonic() < t_end and not stop.is_set():
+            mon = Monitor()
+            session.declare_subscriber(keys.glove_sample("*"), lambda s: mon.on_payload(str(s.key_expr),
+                                                                                        s.payload.to_bytes()))
+
+            def wait_ready(key: str) -> bool:
                 if any(r.ok is not None for r in session.liveliness().get(key, timeout=0.5)):
                     return True
                 stop.wait(0.1)
-            return False
+                return False
 
-        with Supervisor(children, on_event=record_crash, wait_ready=wait_ready) as sup:
-            t_end = time.monotonic() + a.duration if a.duration else None
-            shown = 0
-            while not stop.wait(1.0):
-                sup.poll()
-                width = shutil.get_terminal_size((160, 20)).columns
-                lines = [f"{c.name:<12} {c.status}"[:width] for c in children]
-                lines += [line[:width] for line in mon.lines()] + [board.line()]
-                if tty and shown:
-                    sys.stdout.write(f"\x1b[{shown}F")
-                sys.stdout.write("\n".join(f"{line}\x1b[K" if tty else line for line in lines) + "\n")
-                sys.stdout.flush()
-                shown = len(lines)
-                if a.sim and sup.finished("world"):
-                    print("glh up: every world finished its grasps", file=sys.stderr)
-                    break
-                if t_end and time.monotonic() >= t_end:
-                    break
+            sup = Supervisor(children, on_event=record_crash, wait_ready=wait_ready, signals=sig)
+            with sup:
+                t_end = time.monotonic() + a.duration if a.duration else None
+                shown = 0
+                while not stop.wait(1.0):
+                    sup.poll()
+                    width = shutil.get_terminal_size((160, 20)).columns
+                    lines = [f"{c.name:<12} {c.status}"[:width] for c in children]
+                    lines += [line[:width] for line in mon.lines()] + [board.line()]
+                    if tty and shown:
+                        sys.stdout.write(f"\x1b[{shown}F")
+                    sys.stdout.write("\n".join(f"{line}\x1b[K" if tty else line for line in lines) + "\n")
+                    sys.stdout.flush()
+                    shown = len(lines)
+                    if a.sim and sup.finished("world"):
+                        print("glh up: every world finished its grasps", file=sys.stderr)
+                        break
+                    if t_end and time.monotonic() >= t_end:
+                        break
+    except KeyboardInterrupt:  # Ctrl-C before glh up's own session opened (nothing started yet)
+        return 130
+    except GlhError as e:
+        print(f"glh up: {e}", file=sys.stderr)
+        return 1
     print(f"glh up: {board.line()}", file=sys.stderr)
     for rig, v in sorted(mon.rigs.items()):
         print(f"glh up: {rig}: {v.samples} samples, {v.gaps} gaps, {v.bad} malformed", file=sys.stderr)
+    for c in children:  # the recorder's last line: messages, gaps and missing per publisher
+        if c.argv[0] == "record" and c.tail:
+            print(f"glh up: {c.name}: {c.last()}", file=sys.stderr)
     for e in sup.events:
         print(f"glh up: event: {e}", file=sys.stderr)
     print(summary(a.out, t_wall, rigs, grasps=a.sim))

@@ -1,21 +1,29 @@
 """Ctrl-C on `glh up --sim`: every child stops, the recording is finalised and readable, a summary prints."""
 
 import signal
-import time
+import threading
 
 from mcap.reader import make_reader
 
+from protocol import keys
+from protocol.zenoh_args import open_session, zenoh_args
 from recorder.read import Recording
-from tests.helpers import glh, stop
+from tests.helpers import free_port, glh, stop
 
 
 def test_ctrl_c_stops_everything_and_finalises_the_recording(tmp_path):
-    out = tmp_path / "rec"
-    p = glh("up", "--sim", "--objects", "carambola,nailong,pitaya,jar", "--out", str(out))
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and not list(out.glob("*.mcap")):  # bounded poll of the file system
-        time.sleep(0.2)
-    time.sleep(3.0)  # let a few periods run (a fixed bound, not a condition)
+    out, port = tmp_path / "rec", free_port()
+    p = glh("up", "--sim", "--objects", "carambola,nailong,pitaya,jar", "--out", str(out), "--port", str(port))
+    seen, enough = [0], threading.Event()
+
+    def on_sample(_s) -> None:
+        seen[0] += 1
+        if seen[0] >= 30:  # two seconds of the closed loop running
+            enough.set()
+
+    with open_session(zenoh_args("client", connect=[f"tcp/127.0.0.1:{port}"], no_multicast=True)) as z:
+        z.declare_subscriber(keys.glove_sample("rig1"), on_sample)
+        assert enough.wait(180), f"only {seen[0]} glove samples from glh up"
     p.send_signal(signal.SIGINT)
     stdout, stderr = stop(p, timeout=60)
     assert p.returncode == 0, stderr[-2000:]
@@ -24,5 +32,6 @@ def test_ctrl_c_stops_everything_and_finalises_the_recording(tmp_path):
         with open(f, "rb") as fh:
             assert make_reader(fh).get_summary() is not None, f
     rec = Recording(files)
-    assert any(True for _ in rec.messages("glh/rig1/glove/sample"))
+    assert sum(1 for _ in rec.messages("glh/rig1/glove/sample")) >= 25
     assert "Replay: glh view" in stdout or "no grasp episodes" in stdout
+    assert "Traceback" not in stderr
