@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -134,6 +135,8 @@ def main(argv: list[str] | None = None) -> int:
         return info_main(argv[1:])
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(name)s: %(message)s")
+    if not args.verbose:  # rerun's own log lines (several per failed .rrd write) would break the one-line errors
+        os.environ.setdefault("RUST_LOG", "off")
     from recorder.service import RecordConfig, run
 
     try:

@@ -287,6 +287,7 @@ def run(cfg: RecordConfig, zargs: argparse.Namespace, stop: threading.Event | No
                        f"{type(e).__name__}: {e}")
 
     session = _Session(cfg)
+    failure: RecorderError | None = None
     try:
         with open_session(zargs) as z:
             sub = z.declare_subscriber(cfg.keys, on_sample)
@@ -316,15 +317,21 @@ def run(cfg: RecordConfig, zargs: argparse.Namespace, stop: threading.Event | No
                     if not drained:
                         session.writer.maybe_flush()  # type: ignore[union-attr]
                         stop.wait(0.002)
+            except RecorderError as e:  # the disk failed: stop writing, finalise what can be
+                failure = e
             finally:
                 inbox.close()  # no callback waits any more: undeclaring cannot hang on one
                 deadline = time.monotonic() + cfg.shutdown_s
                 token.undeclare()
                 sub.undeclare()
-                while len(inbox) and time.monotonic() < deadline:
-                    _drain(inbox, session, cfg.max_messages, everything=True)
+                if failure is None:
+                    try:
+                        while len(inbox) and time.monotonic() < deadline:
+                            _drain(inbox, session, cfg.max_messages, everything=True)
+                    except RecorderError as e:
+                        failure = e
                 session.result.unwritten = len(inbox)
-                if session.result.unwritten:
+                if session.result.unwritten and failure is None:
                     log.warning("stopped with %d messages still queued after %.1f s of writing the backlog: "
                                 "not written (counted as unwritten)", session.result.unwritten, cfg.shutdown_s)
                 inbox.warn.flush()
@@ -332,10 +339,12 @@ def run(cfg: RecordConfig, zargs: argparse.Namespace, stop: threading.Event | No
                 if progress is not None:
                     progress.messages = session.totals().messages
     except RecorderError as e:
+        failure = failure or e
+    if failure is not None:
         _account_inbox(session, inbox)
         result = _close_quietly(session)
-        result.error = str(e)
-        raise RecorderError(f"{e} (finalised {', '.join(p.name for p in result.files)})") from None
+        result.error = str(failure)
+        raise RecorderError(str(failure)) from None
     return session.close()
 
 
