@@ -29,6 +29,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("inference.train:main", "train TK-STGN or a comparison model from recordings"),
     "eval": ("inference.evaluate:main", "compare checkpoints on held-out episodes against repeat-last"),
     "infer": ("inference.serve:main", "the inference service: glove samples in, targets out (CUDA if present)"),
+    "export": ("export.cli:export_main", "recordings as Foxglove-ready MCAP or a LeRobot dataset"),
+    "import": ("export.cli:import_main", "a LeRobot dataset whose features map onto the hand graph -> MCAP"),
     "view": ("viewer.cli:main", "replay a recording (.mcap / .rrd / directory) or watch live in Rerun"),
     "sim": ("edge.sim.cli:main",
             "the MuJoCo test bench: `glh sim demos`, `hold`, `world` (physics over Zenoh), `scene`"),
