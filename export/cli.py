@@ -23,8 +23,8 @@ from pathlib import Path
 
 from protocol.errors import GlhError
 
-EXPORT_EPILOG = "examples:\n" + "\n".join(l for l in (__doc__ or "").splitlines() if l.startswith("    glh export"))
-IMPORT_EPILOG = "examples:\n" + "\n".join(l for l in (__doc__ or "").splitlines() if l.startswith("    glh import"))
+EXPORT_EPILOG = "examples:\n" + "\n".join(x for x in (__doc__ or "").splitlines() if x.startswith("    glh export"))
+IMPORT_EPILOG = "examples:\n" + "\n".join(x for x in (__doc__ or "").splitlines() if x.startswith("    glh import"))
 
 
 def build_export_parser() -> argparse.ArgumentParser:

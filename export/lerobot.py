@@ -9,13 +9,13 @@ capture time minus the episode's first (so jitter and drops show as they
 happened) and `fps` in `meta/info.json` is the median sample rate, rounded.
 Features (names say node and unit, in `protocol.topology` node order):
 
-| feature | shape | holds |
-|---|---|---|
-| `observation.state` | (50,) | θ `<node>.angle_rad` then θ̇ `<node>.angular_velocity_rad_s` |
-| `observation.tactile` | (25,) | h `<node>.force_n` per pad |
-| `observation.pad_valid` | (25,) | 1.0 for a valid pad, 0.0 for a flagged one |
-| `observation.bone_length_m` | (25,) | r per node (the demonstrator's skeleton) |
-| `action` | (50,) | `--action next` (default): the next sample's θ and h (the last frame repeats its own); `--action command`: the robot commands' set-points, one per actuator (held over frames without one) |
+- `observation.state` (50,): θ `<node>.angle_rad`, then θ̇ `<node>.angular_velocity_rad_s`
+- `observation.tactile` (25,): h `<node>.force_n` per pad
+- `observation.pad_valid` (25,): 1.0 for a valid pad, 0.0 for a flagged one
+- `observation.bone_length_m` (25,): r per node (the demonstrator's skeleton)
+- `action`: `--action next` (default, (50,)): the next sample's θ and h (the
+  last frame repeats its own); `--action command` ((C,)): the robot
+  commands' set-points, one per actuator (held over frames without one)
 
 plus LeRobot's `timestamp`, `frame_index`, `episode_index`, `index`,
 `task_index`. The task of an episode is "grasp <object> (<grasp_mode>)";
@@ -43,7 +43,8 @@ import numpy as np
 
 from protocol import codec
 from protocol.errors import GlhError
-from protocol.messages import ANGLE_MAX_RAD, ANGULAR_VELOCITY_MAX_RAD_S, BONE_LENGTH_MAX_M, FORCE_MAX_N, Event, GloveSample
+from protocol.messages import (ANGLE_MAX_RAD, ANGULAR_VELOCITY_MAX_RAD_S, BONE_LENGTH_MAX_M, FORCE_MAX_N, Event,
+                               GloveSample)
 from protocol.topology import NODE_NAMES, NUM_NODES
 from recorder.read import EpisodeArrays, Recording
 

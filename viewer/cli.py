@@ -65,6 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
                                 epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("path", nargs="?", type=Path, help=".mcap, .rrd or a directory of recordings")
     p.add_argument("--live", action="store_true", help="subscribe over Zenoh instead of reading a file")
+    p.add_argument("--foxglove", action="store_true",
+                   help="serve live glh/** over the Foxglove WebSocket protocol instead (`glh view --foxglove --help`)")
     p.add_argument("--rig", default="*", help="live: only this rig (default: every rig)")
     p.add_argument("--episode", type=int, default=None, help="replay only this episode (index in the recording)")
     p.add_argument("--save", type=Path, metavar="FILE.rrd", help="also (or only) write an .rrd")
@@ -385,6 +387,11 @@ def _check_args(p: argparse.ArgumentParser, a: argparse.Namespace) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if "--foxglove" in argv:  # the Foxglove WebSocket mode: export/foxglove.py
+        from export.foxglove import live_main
+
+        return live_main([x for x in argv if x != "--foxglove"])
     p = build_parser()
     a = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")

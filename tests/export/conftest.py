@@ -51,8 +51,8 @@ def write_recording(path: Path, rig: str = "demo", episodes: int = 2, samples: i
                 w.write(f"glh/{rig}/glove/sample", codec.encode(s), t_cap + 1000)
                 eps.append(s)
                 p = np.stack([s.angle_rad, s.angle_rad])
-                w.write(f"glh/{rig}/target", codec.encode(Target(rig, seq["t"], t_cap, t_cap + 10, "tk", p, p * 0 + 1, 0.5)),
-                        t_cap + 2000)
+                tgt = Target(rig, seq["t"], t_cap, t_cap + 10, "tk", p, p * 0 + 1, 0.5)
+                w.write(f"glh/{rig}/target", codec.encode(tgt), t_cap + 2000)
                 seq["t"] += 1
                 sp = np.array([10.0 * k, 20.0 * k, 30.0 * k], np.float32)
                 w.write(f"glh/{rig}/command", codec.encode(Command(rig, seq["c"], t_cap, t_cap + 20, "inspire-right",
