@@ -8,7 +8,8 @@ Writes into DIR: `ca.pem` (+ `ca.key`, keep it offline), and per role
 its subject-alternative names are `localhost`, `127.0.0.1` and whatever
 `--san ROLE=NAME,IP` adds (the router's certificate must carry the names or
 addresses the clients connect to). Keys are EC P-256; certificates last
-`days` (default 825). Private keys are written 0600.
+`days` (default 825). Private keys are written 0600, also over an existing file; a role
+name that is not a plain file name (`../x`) is refused before anything is written.
 """
 
 from __future__ import annotations
@@ -32,11 +33,10 @@ def _name(cn: str):
 def _write_key(path: Path, key) -> None:
     from cryptography.hazmat.primitives import serialization
 
-    data = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                             serialization.NoEncryption())
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
+    from deploy.safe_files import write_private
+
+    write_private(path, key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                                          serialization.NoEncryption()))
 
 
 def _sans(names: list[str]):
@@ -59,11 +59,16 @@ def make_certs(out: str | Path, roles: tuple[str, ...] | list[str] = ROLES, sans
     from cryptography.hazmat.primitives.asymmetric import ec
     from cryptography.x509.oid import ExtendedKeyUsageOID
 
+    from deploy.safe_files import inside
+
     out = Path(out)
+    key_paths = {role: inside(out, role, ".key", "role") for role in roles}  # before anything is written
     out.mkdir(parents=True, exist_ok=True)
     now = dt.datetime.now(dt.UTC) - dt.timedelta(minutes=5)
     ca_key_p, ca_p = out / "ca.key", out / "ca.pem"
     if ca_key_p.exists() and ca_p.exists():  # reuse: new role certs stay valid against the deployed CA
+        if ca_key_p.stat().st_mode & 0o077:  # an existing CA key readable by others: make it private
+            os.chmod(ca_key_p, 0o600)
         ca_key = serialization.load_pem_private_key(ca_key_p.read_bytes(), None)
         ca = x509.load_pem_x509_certificate(ca_p.read_bytes())
     else:
@@ -92,7 +97,7 @@ def make_certs(out: str | Path, roles: tuple[str, ...] | list[str] = ROLES, sans
                 .add_extension(_sans((sans or {}).get(role, [])), critical=False)
                 .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False)
                 .sign(ca_key, hashes.SHA256()))
-        _write_key(out / f"{role}.key", key)
+        _write_key(key_paths[role], key)
         (out / f"{role}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
         paths[role] = out / f"{role}.pem"
     return paths

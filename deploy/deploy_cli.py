@@ -224,6 +224,7 @@ def render(out: Path, security: str = "tls", cert_dir: str | None = None, router
     `users` (usrpwd): the dictionary file of `glh deploy users`; each client's config gets its role's password
     (the router's names the dictionary at its install path, /etc/glh/zenoh-users.txt)."""
     from deploy import zenoh_roles as zr
+    from deploy.safe_files import inside, safe_name
 
     written = []
     passwords = zr.read_users(users) if users is not None else {}
@@ -241,7 +242,8 @@ def render(out: Path, security: str = "tls", cert_dir: str | None = None, router
     for toml in sorted(out.glob("*.toml")):
         role = load_role(str(toml))
         for p in role.processes:
-            unit = out / "systemd" / f"glh-{role.role}-{p.name}.service"
+            unit = inside(out / "systemd", f"glh-{safe_name(role.role, f'{toml}: role')}-{p.name}", ".service",
+                          f"{toml}: process name")
             unit.parent.mkdir(parents=True, exist_ok=True)
             unit.write_text(systemd_unit(role, p))
             written.append(unit)
@@ -299,7 +301,11 @@ def main(argv: list[str] | None = None) -> int:
         bad = [x for x in a.roles.split(",") if x and x not in ROLES]
         if bad:
             ap.error(f"--roles: unknown {', '.join(bad)}")
-        users = make_users(a.out, tuple(x for x in a.roles.split(",") if x))
+        try:
+            users = make_users(a.out, tuple(x for x in a.roles.split(",") if x))
+        except (OSError, ValueError) as e:
+            print(f"glh deploy users: {_why(e, a.out)}", file=sys.stderr)
+            return 1
         print(f"{a.out}: {', '.join(users)} (install it on the router as /etc/glh/zenoh-users.txt, mode 0600; "
               f"`glh deploy render --security usrpwd --users {a.out}` writes each role's password into its config)")
         return 0
@@ -315,6 +321,12 @@ def main(argv: list[str] | None = None) -> int:
         except ModuleNotFoundError as e:
             print(f"glh deploy certs: needs the `{e.name}` package (pip install cryptography)", file=sys.stderr)
             return 2
+        except ValueError as e:  # a role name that is not a plain file name (--roles ../escaped)
+            print(f"glh deploy certs: --roles: {e}", file=sys.stderr)
+            return 2
+        except OSError as e:
+            print(f"glh deploy certs: {_why(e, a.out)}", file=sys.stderr)
+            return 1
         print("\n".join(f"{n:<10} {p}" for n, p in paths.items()))
         print(f"keep {a.out / 'ca.key'} offline; copy ca.pem + <role>.pem/.key to each host's /etc/glh/certs/")
         return 0
@@ -323,9 +335,12 @@ def main(argv: list[str] | None = None) -> int:
             ap.error("--users needs --security usrpwd")
         try:
             paths = render(a.out, a.security, a.cert_dir, a.router, a.users)
-        except (RoleError, OSError, ValueError) as e:
+        except (RoleError, ValueError) as e:
             print(f"glh deploy render: {e}", file=sys.stderr)
             return 2
+        except OSError as e:
+            print(f"glh deploy render: {_why(e, a.out)}", file=sys.stderr)
+            return 1
         for p in paths:
             print(p)
         return 0
@@ -344,6 +359,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {'OK' if not errs else f'{len(errs)} problem(s)'}\n")
         bad += bool(errs)
     return 1 if bad else 0
+
+
+def _why(e: OSError, where: Path) -> str:
+    """One line for a failed write: the file (or --out) and the reason, with a hint."""
+    return (f"cannot write {e.filename or where}: {e.strerror or e} "
+            f"(choose a writable --out; it is created if missing)")
 
 
 def make_certs_cli(out: Path, roles: list[str], sans: dict[str, list[str]], days: int):

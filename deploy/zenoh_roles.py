@@ -151,8 +151,22 @@ def dumps(conf: dict[str, Any], header: str = "") -> str:
     return head + json.dumps(conf, indent=2) + "\n"
 
 
+def holds_secret(conf: Any) -> bool:
+    """Whether a config carries a password inline (usrpwd clients): such a file is written 0600."""
+    if isinstance(conf, dict):
+        return any((k == "password" and bool(v)) or holds_secret(v) for k, v in conf.items())
+    if isinstance(conf, list):
+        return any(holds_secret(v) for v in conf)
+    return False
+
+
 def write(conf: dict[str, Any], path: str | Path, header: str = "") -> Path:
+    """Write one role config; 0600 when it holds a password (new or overwritten), else 0644."""
+    from deploy.safe_files import write_private
+
     path = Path(path)
+    if holds_secret(conf):
+        return write_private(path, dumps(conf, header))
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(dumps(conf, header))
     return path
@@ -160,16 +174,12 @@ def write(conf: dict[str, Any], path: str | Path, header: str = "") -> Path:
 
 def make_users(path: str | Path, roles: tuple[str, ...] = ROLES, nbytes: int = 18) -> dict[str, str]:
     """Write the router's usrpwd dictionary (`role:password` per line, mode 0600, random passwords)."""
-    import os
     import secrets
 
-    users = {r: secrets.token_urlsafe(nbytes) for r in roles if r != "router"}
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.write("".join(f"{u}:{p}\n" for u, p in users.items()))
-    os.chmod(path, 0o600)
+    from deploy.safe_files import safe_name, write_private
+
+    users = {safe_name(r, "role"): secrets.token_urlsafe(nbytes) for r in roles if r != "router"}
+    write_private(path, "".join(f"{u}:{p}\n" for u, p in users.items()))
     return users
 
 
