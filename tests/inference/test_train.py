@@ -27,6 +27,8 @@ def test_training_beats_repeat_last(episodes):
     best = res.history[res.checkpoint["train"]["best_epoch"] - 1]
     base = res.baseline
     assert best["theta_mae_rad.all"] < 0.75 * base["theta_mae_rad.all"]
+    # force where there is force to predict (repeat-last is exact on untouched pads): 0.98x repeat-last here
+    assert best["force_mae_n.p1.contact"] < base["force_mae_n.p1.contact"]
     assert best["val_loss"] < res.history[0]["val_loss"]
 
 
