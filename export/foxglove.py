@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from protocol.errors import GlhError
+from protocol.errors import FoxgloveError, GlhError
 from protocol.messages import Event, GloveSample, Message
 from protocol.topology import FINGERS, NODE_INDEX, NODE_NAMES, PALM_NODES, pad_position_m
 from recorder.read import SEEK_SLACK_NS, Recording
@@ -59,10 +59,6 @@ THUMB_TILT = np.array([-0.45, 0.0, 0.89])
 WORLD = "world"
 
 FINGER_CHAINS: dict[str, tuple[str, ...]] = {f: tuple(reversed(n)) for f, n in FINGERS.items() if f != "palm"}
-
-
-class FoxgloveError(GlhError):
-    """The Foxglove export or server cannot run (missing package, unwritable file); the message says what."""
 
 
 def _sdk():

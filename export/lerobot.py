@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from protocol import codec
-from protocol.errors import GlhError
+from protocol.errors import ExportError
 from protocol.messages import (ANGLE_MAX_RAD, ANGULAR_VELOCITY_MAX_RAD_S, BONE_LENGTH_MAX_M, FORCE_MAX_N, Event,
                                GloveSample)
 from protocol.topology import NODE_NAMES, NUM_NODES
@@ -62,10 +62,6 @@ LABEL_COLUMNS = ("rig", "number", "object", "grasp_mode", "demonstrator", "side"
 STATE_NAMES = [f"{n}.angle_rad" for n in NODE_NAMES] + [f"{n}.angular_velocity_rad_s" for n in NODE_NAMES]
 TACTILE_NAMES = [f"{n}.force_n" for n in NODE_NAMES]
 NEXT_ACTION_NAMES = [f"{n}.angle_rad" for n in NODE_NAMES] + [f"{n}.force_n" for n in NODE_NAMES]
-
-
-class ExportError(GlhError):
-    """A recording cannot be exported, or a dataset imported; the message names what and where."""
 
 
 @dataclass

@@ -13,7 +13,9 @@
     ├── DriverError               a hand driver failed to talk to its hand
     ├── SimulationError           the physics blew up (NaN / runaway state)
     ├── RecorderError             the recorder cannot write its files (names the file)
-    └── RecordingError            a recording cannot be read (missing, not MCAP, unknown episode)
+    ├── RecordingError            a recording cannot be read (missing, not MCAP, unknown episode)
+    └── ExportError               a recording cannot be exported, or a dataset imported
+        └── FoxgloveError         the Foxglove export or live server cannot run (missing package, file)
 
 The classes live here, below every package, so any layer can raise or catch any of them; the
 modules that raise them also export them (`inference.checkpoint.CheckpointError`, ...). A command
@@ -85,3 +87,11 @@ class RecorderError(GlhError):
 
 class RecordingError(GlhError):
     """A recording cannot be read (missing, not MCAP, unknown episode); the message names the file."""
+
+
+class ExportError(GlhError):
+    """A recording cannot be exported, or a dataset imported; the message names what and where."""
+
+
+class FoxgloveError(ExportError):
+    """The Foxglove export or server cannot run (missing package, unwritable file); the message says what."""

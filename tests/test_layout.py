@@ -17,13 +17,13 @@ from collections import defaultdict
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("protocol", "recorder", "edge", "inference", "viewer", "deploy")
+PACKAGES = ("protocol", "recorder", "edge", "export", "inference", "viewer", "deploy")
 
 #: lowest first; a unit may import its own floor's unit only if it is itself, and any unit below it
 FLOORS: tuple[tuple[str, ...], ...] = (
     ("protocol",),
     ("recorder",),
-    ("edge", "edge.glove", "edge.hand"),
+    ("edge", "edge.glove", "edge.hand", "export"),
     ("edge.sim",),
     ("inference", "viewer"),
     ("deploy",),
@@ -227,7 +227,7 @@ def test_the_checks_see_violations(tmp_path):
 def test_the_readme_states_the_same_floors():
     readme = (ROOT / "README.md").read_text()
     layout = readme[readme.index("## Layout"):]
-    assert "protocol ← recorder ← edge.glove, edge.hand ← edge.sim ← inference, viewer ← deploy" in layout
+    assert "protocol ← recorder ← edge.glove, edge.hand, export ← edge.sim ← inference, viewer ← deploy" in layout
 
 
 if __name__ == "__main__":
