@@ -1,42 +1,50 @@
-"""The Rerun side of the recorder: decoded messages -> entity paths from one table, batched with send_columns.
+"""The glh entity layout in Rerun (one table for the recorder's .rrd and `glh view`), and the recorder's sink.
 
     python -c "from recorder.rrd import ROUTES; print('\\n'.join(f'{k:20} {[c.entity for c in v]}' for k, v in ROUTES.items()))"
 
 `ROUTES` maps a key kind to the columns it feeds; every entity path is a
-template over the rig and lives only here (the viewer reads the same table).
-Rows are buffered per entity and sent with `send_columns` at every flush
-(one `rr.log` row costs ~100 µs, too slow for raw tactile frames), on two
-timelines: `capture_time` (the message's t_capture_ns) and `receive_time`.
+template over the rig and lives only here. `viewer.convert.Converter` turns
+batches of messages into those entities; the recorder's `RrdSink` and
+`glh view` (replay and live) both write through it, so a recorder .rrd and
+a converted MCAP hold the same entities and open in the same blueprint
+(`viewer.blueprint`, which names its panels' entities from this module too).
+Rows are sent with `send_columns` (one `rr.log` row costs ~100 µs, too slow
+for raw tactile frames) on four timelines:
 
-    <rig>/angle_rad/measured   θ per node (25 series)      glove/sample
-    <rig>/angle_rad/target     θ̂ first horizon step         target
-    <rig>/force_n/measured     h per node                   glove/sample
-    <rig>/force_n/target       ĥ first horizon step         target
-    <rig>/pads                 3D pads, radius/colour = h   glove/sample (positions static, per side)
-    <rig>/target/steady_prob   b̂                            target
-    <rig>/latency_ms/<hop>     capture -> target, -> command target, command
-    <rig>/command/setpoint     per actuator                 command
+    capture_time   the message's t_capture_ns (absolute)
+    receive_time   when the recorder / viewer got it
+    time_s         seconds from the start (the episode's start with `--episode`, else the first message)
+    frame          index of the rig's glove sample at or before the message (0 = the first one shown)
+
+Entities (per rig):
+
+    <rig>/angle_rad/measured/<finger>   θ per node of that finger       glove/sample
+    <rig>/angle_rad/target/<finger>     θ̂ first horizon step            target
+    <rig>/force_n/measured/<finger>     h per node                       glove/sample
+    <rig>/force_n/target/<finger>       ĥ first horizon step             target
+    <rig>/hand3d/measured/{pads,bones}  3D hand (forward kinematics), pad size and colour = h
+    <rig>/hand3d/target/{pads,bones}    the model's next step, faded     target (+ the rig's bones)
+    <rig>/hand3d/legend                 the pad colour scale, static
+    <rig>/target/steady_prob            steady probability b             target
+    <rig>/latency_ms/<hop>              capture -> target, -> command    target, command
+    <rig>/command/setpoint              per actuator                     command
     <rig>/command/force_limit_n
-    <rig>/hand/position        per actuator, read back      hand/state
+    <rig>/hand/position                 per actuator, read back          hand/state
     <rig>/hand/force_n
-    <rig>/raw/tactile/force_n  raw frames at native rate    glove/raw/tactile
-    <rig>/raw/mocap/angle_rad  20 hand joints               glove/raw/mocap
-    <rig>/events               text log                     event, estop
-    recorder/events            gaps, undecodable payloads   recorder/event
-    <rig>/unknown/<key tail>   raw text of unknown keys     anything else
-
-The viewer (viewer/convert.py) adds, from the same messages:
-
-    <rig>/hand3d/measured/{pads,bones}   3D hand by forward kinematics    glove/sample
-    <rig>/hand3d/target/{pads,bones}     the model's next step, faded     target (+ the rig's bones)
-    <entity>/<finger>                    the node series split per finger
+    <rig>/raw/tactile/force_n           raw frames at native rate        glove/raw/tactile
+    <rig>/raw/mocap/angle_rad           20 hand joints                   glove/raw/mocap
+    <rig>/events                        text log                         event, estop
+    recorder/events                     gaps, undecodable payloads       recorder/event
+    <rig>/unknown/<key tail>            raw text of unknown keys         anything else
 """  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+import dataclasses
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -47,13 +55,15 @@ import rerun as rr
 from protocol import keys
 from protocol.errors import KeyExprError
 from protocol.messages import Event, Message
-from protocol.topology import HAND_JOINTS, NODE_NAMES, pad_position_m
+from protocol.topology import HAND_JOINTS, NODE_NAMES
 
 log = logging.getLogger("glh.record.rrd")
 
 APPLICATION_ID = "glh"
 CAPTURE_TIMELINE = "capture_time"
 RECEIVE_TIMELINE = "receive_time"
+TIME_TIMELINE = "time_s"
+FRAME_TIMELINE = "frame"
 RECORDER_TOPIC = "recorder/event"
 RECORDER_ENTITY = "recorder/events"
 UNKNOWN_ENTITY = "{rig}/unknown/{tail}"
@@ -62,6 +72,7 @@ LATENCY_ENTITY = "{rig}/latency_ms/{hop}"
 #: the viewer's 3D hand (forward kinematics, viewer/hand3d.py): `pads` and `bones` under each
 HAND3D_MEASURED_ENTITY = "{rig}/hand3d/measured"
 HAND3D_TARGET_ENTITY = "{rig}/hand3d/target"
+HAND3D_LEGEND_ENTITY = "{rig}/hand3d/legend"
 #: per-finger split of the 25-node series (the viewer's per-finger plots)
 FINGER_ENTITY = "{entity}/{finger}"
 PAD_RADIUS_M = 0.004
@@ -69,8 +80,11 @@ PAD_RADIUS_M = 0.004
 FORCE_MAX_N = 10.0
 PAD_RADIUS_PER_N = 0.0006
 WARN_EVERY = 1000
+#: the recorder's .rrd is sent in batches at most this often (the MCAP chunks close every flush; each .rrd
+#: send costs ~40 send_columns per rig, so 0.5 s batches cost ~10 % of a core per rig, 2 s ones a quarter)
+RRD_SEND_EVERY_S = 2.0
 
-ColumnKind = Literal["scalars", "pads", "text"]
+ColumnKind = Literal["scalars", "hand3d", "text"]
 
 
 def _event_text(m: Message) -> str:
@@ -93,6 +107,8 @@ class Column:
     value: Callable[[Any], Any]  # message -> (K,) array | force array (pads) | text
     names: Callable[[Any], tuple[str, ...]] | None = None  # series names (scalars)
     level: Callable[[Any], str] | None = None  # text log level (text)
+    per_finger: bool = False  # 25 node series: one entity per finger, FINGER_ENTITY
+    suffix: str = ""  # appended to each series name (the legend tells measured from target)
 
 
 def _nodes(_m: Any) -> tuple[str, ...]:
@@ -118,14 +134,16 @@ def _ms(t_ns: Any, t0_ns: Any) -> np.ndarray:
 #: the row, or the (N, ...) rows.
 ROUTES: dict[str, tuple[Column, ...]] = {
     "glove/sample": (
-        Column("{rig}/angle_rad/measured", "scalars", lambda m: m.angle_rad, _nodes),
-        Column("{rig}/force_n/measured", "scalars", lambda m: m.force_n, _nodes),
-        Column("{rig}/pads", "pads", lambda m: m.force_n),
+        Column("{rig}/angle_rad/measured", "scalars", lambda m: m.angle_rad, _nodes, per_finger=True),
+        Column("{rig}/force_n/measured", "scalars", lambda m: m.force_n, _nodes, per_finger=True),
+        Column(HAND3D_MEASURED_ENTITY, "hand3d", lambda m: m.force_n),
     ),
     "target": (
-        Column("{rig}/angle_rad/target", "scalars", lambda m: m.angle_rad[..., 0, :], _nodes),
-        Column("{rig}/force_n/target", "scalars", lambda m: m.force_n[..., 0, :], _nodes),
-        Column("{rig}/target/steady_prob", "scalars", lambda m: _one(m.steady_prob), lambda m: ("steady_prob",)),
+        Column("{rig}/angle_rad/target", "scalars", lambda m: m.angle_rad[..., 0, :], _nodes, per_finger=True,
+               suffix=" target"),
+        Column("{rig}/force_n/target", "scalars", lambda m: m.force_n[..., 0, :], _nodes, per_finger=True,
+               suffix=" target"),
+        Column("{rig}/target/steady_prob", "scalars", lambda m: _one(m.steady_prob), lambda m: ("steady probability",)),
         Column(LATENCY_ENTITY.format(rig="{rig}", hop="capture_to_target"), "scalars",
                lambda m: _ms(m.t_infer_ns, m.t_capture_ns), lambda m: ("capture→target",)),
     ),
@@ -161,13 +179,19 @@ def route_of(key: str) -> tuple[str, str, str]:
     return (kind if kind in ROUTES else ""), k.rig, tail
 
 
+#: the pad colour scale: (fraction of FORCE_MAX_N, RGB) stops, blue -> cyan -> green -> yellow -> red
+FORCE_STOPS: tuple[tuple[float, tuple[int, int, int]], ...] = (
+    (0.0, (40, 60, 200)), (0.25, (0, 170, 230)), (0.5, (60, 200, 80)), (0.75, (250, 210, 30)), (1.0, (220, 30, 30)))
+
+
 def force_colors(force_n: np.ndarray, force_max_n: float = FORCE_MAX_N) -> np.ndarray:
-    """(N, 3) uint8: blue (0 N) -> red (force_max_n)."""
-    x = np.clip(force_n / force_max_n, 0.0, 1.0)
-    return np.stack([255 * x, 80 * (1 - x), 255 * (1 - x)], axis=-1).astype(np.uint8)
+    """(N, 3) uint8 on the FORCE_STOPS scale from 0 N to force_max_n (above: the top colour)."""
+    x = np.clip(np.asarray(force_n, np.float64) / force_max_n, 0.0, 1.0)
+    at = np.array([a for a, _c in FORCE_STOPS])
+    rgb = np.array([c for _a, c in FORCE_STOPS], np.float64)
+    return np.stack([np.interp(x, at, rgb[:, k]) for k in range(3)], axis=-1).round().astype(np.uint8)
 
 
-_force_colors = force_colors
 
 
 def raw_text(payload: Message | bytes) -> str:
@@ -180,73 +204,37 @@ def raw_text(payload: Message | bytes) -> str:
     return repr(payload)[:512]
 
 
-@dataclass
-class _Buffer:
-    column: Column
-    entity: str
-    capture_ns: list[int] = field(default_factory=list)
-    receive_ns: list[int] = field(default_factory=list)
-    values: list[Any] = field(default_factory=list)
-    width: int | None = None
-
-
 class RrdSink:
-    """Writes one .rrd file; `add` buffers, `flush` sends columns, `close` finalises the file."""
+    """Writes one .rrd file through the viewer's converter: `add` buffers decoded messages per key, `flush`
+    sends them as column batches, `close` adds the glh blueprint and finalises the file."""
 
-    def __init__(self, path: str | Path, recording_name: str | None = None):
+    def __init__(self, path: str | Path, recording_name: str | None = None, force_max_n: float = FORCE_MAX_N):
+        from viewer.convert import Converter  # here, not at import: viewer.convert imports this module
+
         self.path = Path(path)
         self.rec = rr.RecordingStream(APPLICATION_ID, send_properties=True)
         self.rec.save(str(self.path))
         if recording_name:
             self.rec.send_recording_name(recording_name)
+        self.conv = Converter(self.rec, force_max_n=force_max_n)
         self.rows = 0
         self.skipped: dict[str, int] = {}
-        self._buffers: dict[tuple[str, str], _Buffer] = {}
-        self._named: set[str] = set()
-        self._pads_side: dict[str, str] = {}
+        self._pending: dict[str, tuple[list[Any], list[int]]] = {}
+        self._raw: dict[str, tuple[list[bytes], list[int]]] = {}
+        self._shown: tuple[frozenset[str], frozenset[str]] = (frozenset(), frozenset())
+        self._t_sent = time.monotonic()
 
     def add(self, key: str, msg: Message, receive_ns: int) -> None:
-        route, rig, tail = route_of(key)
-        if not route:
-            self.raw(key, msg, receive_ns)
-            return
-        t_cap = int(getattr(msg, "t_capture_ns", receive_ns))
-        for col in ROUTES[route]:
-            entity = col.entity.format(rig=rig)
-            buf = self._buffers.get((entity, col.kind))
-            if buf is None:
-                buf = self._buffers[(entity, col.kind)] = _Buffer(col, entity)
-            value = col.value(msg)
-            if col.kind == "scalars":
-                value = np.asarray(value, np.float64)
-                if buf.width is not None and value.shape[0] != buf.width:  # actuator count changed: send first
-                    self._send(buf)
-                buf.width = value.shape[0]
-                if entity not in self._named and col.names is not None:
-                    self.rec.log(entity, rr.SeriesLines(names=list(col.names(msg))), static=True)
-                    self._named.add(entity)
-            elif col.kind == "pads" and entity not in self._pads_side:
-                side = getattr(msg, "side", "right")
-                self._pads_side[entity] = side
-                self.rec.log(entity, rr.Points3D(pad_position_m(side), labels=list(NODE_NAMES)), static=True)
-            elif col.kind == "text":
-                value = (value, col.level(msg) if col.level else "INFO")
-            buf.capture_ns.append(t_cap)
-            buf.receive_ns.append(receive_ns)
-            buf.values.append(value)
+        msgs, times = self._pending.setdefault(key, ([], []))
+        msgs.append(msg)
+        times.append(receive_ns)
         self.rows += 1
 
     def raw(self, key: str, payload: Message | bytes, receive_ns: int) -> None:
         """A key the table does not know: its payload as text."""
-        _r, rig, tail = route_of(key)
-        entity = UNKNOWN_ENTITY.format(rig=rig, tail=tail)
-        text = raw_text(payload)
-        buf = self._buffers.get((entity, "text"))
-        if buf is None:
-            buf = self._buffers[(entity, "text")] = _Buffer(Column(entity, "text", str), entity)
-        buf.capture_ns.append(receive_ns)
-        buf.receive_ns.append(receive_ns)
-        buf.values.append((text, "DEBUG"))
+        msgs, times = self._raw.setdefault(key, ([], []))
+        msgs.append(payload)  # type: ignore[arg-type]
+        times.append(receive_ns)
         self.rows += 1
 
     def skip(self, key: str, reason: str) -> None:
@@ -255,31 +243,42 @@ class RrdSink:
         if n == 1 or n % WARN_EVERY == 0:
             log.warning("rrd: skipped %d undecodable message(s) on %s (%s)", n, key, reason)
 
-    def flush(self) -> None:
-        for buf in self._buffers.values():
-            if buf.values:
-                self._send(buf)
+    def flush(self, force: bool = False) -> None:
+        """Send what is buffered, if RRD_SEND_EVERY_S passed since the last send (or `force`)."""
+        from viewer.columns import batch_of
+        from viewer.convert import ORDER
 
-    def _send(self, buf: _Buffer) -> None:
-        n = len(buf.values)
-        indexes = [rr.TimeColumn(CAPTURE_TIMELINE, timestamp=np.array(buf.capture_ns, dtype="datetime64[ns]")),
-                   rr.TimeColumn(RECEIVE_TIMELINE, timestamp=np.array(buf.receive_ns, dtype="datetime64[ns]"))]
-        kind = buf.column.kind
-        if kind == "scalars":
-            values = np.stack(buf.values)  # (N, K)
-            columns = rr.Scalars.columns(scalars=values.ravel()).partition([values.shape[1]] * n)
-        elif kind == "pads":
-            force = np.stack(buf.values).astype(np.float32)  # (N, 25)
-            columns = rr.Points3D.columns(radii=(PAD_RADIUS_M + PAD_RADIUS_PER_N * force).ravel(),
-                                          colors=_force_colors(force.ravel())).partition([force.shape[1]] * n)
-        else:
-            columns = rr.TextLog.columns(text=[v[0] for v in buf.values], level=[v[1] for v in buf.values])
-        rr.send_columns(buf.entity, indexes=indexes, columns=columns, recording=self.rec)
-        buf.capture_ns.clear()
-        buf.receive_ns.clear()
-        buf.values.clear()
+        if not force and time.monotonic() - self._t_sent < RRD_SEND_EVERY_S:
+            return
+        self._t_sent = time.monotonic()
+        pending, self._pending = self._pending, {}
+        for key in sorted(pending, key=lambda k: (ORDER.get(route_of(k)[0], 1), k)):
+            msgs, times = pending[key]
+            route, rig, _tail = route_of(key)
+            receive = np.array(times, np.int64)
+            for idx in _same_shape(msgs):
+                self.conv.add_batch(route, rig, batch_of([msgs[i] for i in idx]), receive[idx])
+        raw, self._raw = self._raw, {}
+        for key, (payloads, times) in raw.items():
+            self.conv.add_raw(key, payloads, np.array(times, np.int64))
+        shown = (frozenset(self.conv.stats.rigs), frozenset(self.conv.stats.entities))
+        if shown != self._shown:  # the blueprint follows what has data (a file cut short still has one)
+            from viewer.blueprint import blueprint
+
+            self.rec.send_blueprint(blueprint(sorted(shown[0]), shown[1], self.conv.force_max_n))
+            self._shown = shown
 
     def close(self) -> None:
-        self.flush()
+        self.flush(force=True)
         self.rec.flush()
         self.rec.disconnect()
+
+
+def _same_shape(msgs: list[Any]) -> list[np.ndarray]:
+    """Indices of msgs grouped by their array shapes (an actuator count that changes starts a new group)."""
+    groups: dict[tuple, list[int]] = {}
+    for i, m in enumerate(msgs):
+        sig = tuple(np.shape(getattr(m, f.name)) for f in dataclasses.fields(m)
+                    if isinstance(getattr(m, f.name), (np.ndarray, tuple)))
+        groups.setdefault((type(m), sig), []).append(i)
+    return [np.array(g) for g in groups.values()]

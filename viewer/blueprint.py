@@ -2,69 +2,149 @@
 
     python -c "from viewer.blueprint import blueprint; print(blueprint(['demo']))"
 
-    ┌──────────────┬───────────────────────────────────────────────┐
-    │  3D hand     │ θ per finger: measured (solid) / target (faded)│
-    │  (pads: size │ thumb │ index │ middle │ ring │ pinky │ palm   │
-    │  + colour =  ├───────────────────────────────────────────────┤
-    │  force)      │ h per finger, the same                         │
-    ├──────────────┼───────────────┬──────────────┬────────────────┤
-    │  events      │ commands      │ steady b̂     │ latency / hop  │
-    └──────────────┴───────────────┴──────────────┴────────────────┘
+    ┌──────────────────┬──────────────────────────────────────────────┐
+    │  3D hand, from   │ θ (rad) per finger: measured (solid) and the │
+    │  the thumb side  │ model's target (faded), 3 per row, legends   │
+    │  (pad colour =   ├──────────────────────────────────────────────┤
+    │  force, scale    │ h (N) per finger, the same                   │
+    │  beside it)      ├───────────────┬──────────────┬───────────────┤
+    ├──────────────────┤ commands      │ steady prob. │ latency (ms)  │
+    │  events          │               │              │               │
+    └──────────────────┴───────────────┴──────────────┴───────────────┘
 
-Entity paths come from `recorder.rrd` (the one table); the time series run on
-the `capture_time` timeline, `receive_time` is the other one in the time panel.
+Entity paths come from `recorder.rrd` (the one layout table the recorder's
+.rrd and `glh view` share). Given the entities that hold data (`present`),
+panels without data are left out: a glove-only session shows no commands,
+steady or latency panels, a finger whose h is 0 throughout no h panel. The
+time panel starts on `time_s` (seconds from the start); `frame` (glove
+sample index), `capture_time` and `receive_time` are the other timelines.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+from pathlib import Path
+
 import rerun.blueprint as rrb
 
 from protocol.topology import FINGERS
-from recorder.rrd import CAPTURE_TIMELINE, FINGER_ENTITY, HAND3D_MEASURED_ENTITY, HAND3D_TARGET_ENTITY, \
-    LATENCY_ENTITY, RECORDER_ENTITY
+from recorder.rrd import FINGER_ENTITY, FORCE_MAX_N, HAND3D_LEGEND_ENTITY, HAND3D_MEASURED_ENTITY, \
+    HAND3D_TARGET_ENTITY, LATENCY_ENTITY, RECORDER_ENTITY, TIME_TIMELINE
 
-#: the node-series entities shown per finger: (quantity title, measured, target)
-NODE_SERIES: tuple[tuple[str, str, str], ...] = (
-    ("θ rad", "{rig}/angle_rad/measured", "{rig}/angle_rad/target"),
-    ("h N", "{rig}/force_n/measured", "{rig}/force_n/target"),
+#: the node-series entities shown per finger: (quantity, unit, measured, target)
+NODE_SERIES: tuple[tuple[str, str, str, str], ...] = (
+    ("θ", "rad", "{rig}/angle_rad/measured", "{rig}/angle_rad/target"),
+    ("h", "N", "{rig}/force_n/measured", "{rig}/force_n/target"),
 )
 COMMAND_ENTITIES = ("{rig}/command/setpoint", "{rig}/hand/position")
 STEADY_ENTITY = "{rig}/target/steady_prob"
 EVENTS_ENTITY = "{rig}/events"
+#: the 3D view's camera (hand frame, m: x toward the thumb, y toward the fingertips, z out of the palm):
+#: from the thumb side and a little in front of the palm, so flexion (a curl toward +z) is seen in profile
+EYE_M = (0.139, 0.089, 0.105)
+LOOK_AT_M = (0.0, 0.07, 0.04)
+FINGER_COLUMNS = 3
 
 
-def _finger_row(rig: str, title: str, measured: str, target: str) -> rrb.Container:
-    views = [rrb.TimeSeriesView(
-        name=f"{finger} {title}",
-        contents=[FINGER_ENTITY.format(entity=e.format(rig=rig), finger=finger) for e in (measured, target)],
-        plot_legend=rrb.PlotLegend(visible=False)) for finger in FINGERS]
-    return rrb.Horizontal(*views)
+def _has(present: set[str] | None, entity: str) -> bool:
+    """Whether `entity` (or, for "x/**", anything under x) holds data; everything counts when present is None."""
+    if present is None:
+        return True
+    if entity.endswith("/**"):
+        root = entity[:-3]
+        return any(e == root or e.startswith(root + "/") for e in present)
+    return entity in present
 
 
-def rig_layout(rig: str) -> rrb.Container:
+def finger_contents(rig: str, present: set[str] | None = None) -> list[tuple[str, str, list[tuple[str, list[str]]]]]:
+    """Per quantity (θ, h): (symbol, unit, [(finger, its entities)]) for the fingers that have data."""
+    out = []
+    for quantity, unit, measured, target in NODE_SERIES:
+        fingers = []
+        for finger in FINGERS:
+            contents = [FINGER_ENTITY.format(entity=e.format(rig=rig), finger=finger) for e in (measured, target)]
+            if any(_has(present, c) for c in contents):
+                fingers.append((finger, contents))
+        if fingers:
+            out.append((quantity, unit, fingers))
+    return out
+
+
+def finger_grids(rig: str, present: set[str] | None = None) -> list[rrb.Grid]:
+    return [rrb.Grid(*[rrb.TimeSeriesView(name=f"{finger} {quantity} ({unit})", contents=contents,
+                                          plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.LeftTop, visible=True))
+                       for finger, contents in fingers], grid_columns=FINGER_COLUMNS, name=f"{quantity} ({unit})")
+            for quantity, unit, fingers in finger_contents(rig, present)]
+
+
+def rig_layout(rig: str, present: set[str] | None = None, force_max_n: float = FORCE_MAX_N) -> rrb.Container:
     hand = rrb.Spatial3DView(
-        name=f"{rig} hand",
-        contents=[f"{HAND3D_MEASURED_ENTITY.format(rig=rig)}/**", f"{HAND3D_TARGET_ENTITY.format(rig=rig)}/**"],
-        eye_controls=rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, position=(0.0, -0.10, 0.32),
-                                       look_target=(0.0, 0.09, 0.0), eye_up=(0.0, 1.0, 0.0)),
+        name=f"{rig} hand · pad colour = force, 0–{force_max_n:g} N (scale at the back)",
+        contents=[f"{HAND3D_MEASURED_ENTITY.format(rig=rig)}/**", f"{HAND3D_TARGET_ENTITY.format(rig=rig)}/**",
+                  HAND3D_LEGEND_ENTITY.format(rig=rig)],
+        eye_controls=rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, position=EYE_M, look_target=LOOK_AT_M,
+                                       eye_up=(0.0, 1.0, 0.0)),
         line_grid=rrb.LineGrid3D(visible=False))
-    events = rrb.TextLogView(name=f"{rig} events", contents=[EVENTS_ENTITY.format(rig=rig), RECORDER_ENTITY])
-    series = [_finger_row(rig, *s) for s in NODE_SERIES]
-    bottom = rrb.Horizontal(
-        rrb.TimeSeriesView(name="commands / hand", contents=[f"{e.format(rig=rig)}/**" for e in COMMAND_ENTITIES]),
-        rrb.TimeSeriesView(name="steady b̂", contents=[STEADY_ENTITY.format(rig=rig)]),
-        rrb.TimeSeriesView(name="latency ms", contents=[LATENCY_ENTITY.format(rig=rig, hop="**")]),
-    )
+    left: list[rrb.Container | rrb.View] = [hand]
+    events = [e for e in (EVENTS_ENTITY.format(rig=rig), RECORDER_ENTITY) if _has(present, e)]
+    if events:
+        left.append(rrb.TextLogView(name=f"{rig} events", contents=events))
+    right: list[rrb.Container | rrb.View] = list(finger_grids(rig, present))
+    bottom = [view for view, entities in (
+        (rrb.TimeSeriesView(name="commands and hand position", contents=[f"{e.format(rig=rig)}/**" for e in
+                                                                          COMMAND_ENTITIES]),
+         [f"{e.format(rig=rig)}/**" for e in COMMAND_ENTITIES]),
+        (rrb.TimeSeriesView(name="steady probability (model)", contents=[STEADY_ENTITY.format(rig=rig)]),
+         [STEADY_ENTITY.format(rig=rig)]),
+        (rrb.TimeSeriesView(name="latency (ms)", contents=[LATENCY_ENTITY.format(rig=rig, hop="**")]),
+         [LATENCY_ENTITY.format(rig=rig, hop="**")]),
+    ) if any(_has(present, e) for e in entities)]
+    if bottom:
+        right.append(rrb.Horizontal(*bottom))
+    shares = [2.0] * (len(right) - (1 if bottom else 0)) + ([1.5] if bottom else [])
     return rrb.Horizontal(
-        rrb.Vertical(hand, events, row_shares=[3, 1]),
-        rrb.Vertical(*series, bottom),
-        column_shares=[1, 2], name=rig)
+        rrb.Vertical(*left, row_shares=[4, 1][:len(left)]),
+        rrb.Vertical(*right, row_shares=shares) if right else rrb.TextDocumentView(name="no series yet"),
+        column_shares=[2, 3], name=rig)
 
 
-def blueprint(rigs: list[str] | tuple[str, ...]) -> rrb.Blueprint:
-    """One tab per rig (a single rig: its layout alone), the time panel on capture time."""
-    layouts = [rig_layout(r) for r in sorted(rigs)] or [rrb.Spatial3DView(name="waiting for data")]
+def referenced(rigs: Iterable[str], present: set[str] | None = None) -> set[str]:
+    """The entity paths (and "x/**" patterns) of the 3D hand and the finger panels: what a recording with
+    glove samples must hold for them to show data."""
+    out: set[str] = set()
+    for rig in rigs:
+        out |= {f"{HAND3D_MEASURED_ENTITY.format(rig=rig)}/**", HAND3D_LEGEND_ENTITY.format(rig=rig)}
+        for _q, _u, fingers in finger_contents(rig, present):
+            out |= {c for _f, contents in fingers for c in contents}
+    return out
+
+
+def view_names(item: rrb.Container | rrb.View) -> list[str]:
+    """The titles of every view in a layout (depth first)."""
+    if isinstance(item, rrb.Container):
+        return [n for c in item.contents for n in view_names(c)]
+    return [str(item.name)]
+
+
+def rrd_entities(path: str | Path) -> set[str]:
+    """Entity paths of an .rrd that hold rows on a timeline (static styling alone does not count; the
+    static colour scale does)."""
+    from rerun.chunk import RrdReader
+
+    out = set()
+    for chunk in RrdReader(path).stream():
+        e = chunk.entity_path.lstrip("/")
+        if chunk.num_rows and (not chunk.is_static or e.endswith("/hand3d/legend")):
+            out.add(e)
+    return out
+
+
+def blueprint(rigs: list[str] | tuple[str, ...], present: Iterable[str] | None = None,
+              force_max_n: float = FORCE_MAX_N) -> rrb.Blueprint:
+    """One tab per rig (a single rig: its layout alone), the time panel on seconds from the start."""
+    shown = None if present is None else set(present)
+    layouts = [rig_layout(r, shown, force_max_n) for r in sorted(rigs)] or [rrb.Spatial3DView(name="waiting for data")]
     root = layouts[0] if len(layouts) == 1 else rrb.Tabs(*layouts)
-    return rrb.Blueprint(root, rrb.TimePanel(timeline=CAPTURE_TIMELINE, state="expanded"),
+    return rrb.Blueprint(root, rrb.TimePanel(timeline=TIME_TIMELINE, state="expanded"),
                          rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
                          collapse_panels=False)

@@ -493,7 +493,7 @@ def _replay(a: argparse.Namespace, rec: Any, stop: threading.Event) -> str | Non
             log.warning("%s is truncated (no summary): replaying what it holds; `glh record recover` mends it",
                         f.path)
     conv = convert(recording, rec, a.episode, stop=stop, **_style(a))
-    rec.send_blueprint(blueprint(sorted(conv.stats.rigs)))
+    rec.send_blueprint(blueprint(sorted(conv.stats.rigs), conv.stats.entities, **_style(a)))
     rec.flush(timeout_sec=60.0)
     s = conv.stats
     if stop.is_set():
@@ -503,18 +503,22 @@ def _replay(a: argparse.Namespace, rec: Any, stop: threading.Event) -> str | Non
 
 
 def _style(a: argparse.Namespace) -> dict[str, Any]:
+    """The converter's and blueprint's options from the flags."""
     return {} if a.force_max is None else {"force_max_n": a.force_max}
 
 
 def _replay_rrd(a: argparse.Namespace, rec: Any) -> str:
-    """An .rrd as it is, with the glh blueprint for `--rig` (default: the file name's rig prefix)."""
-    from viewer.blueprint import blueprint
+    """An .rrd as it is (the recorder's, or one `--save` wrote), with the glh blueprint of its rigs (or `--rig`)."""
+    from viewer.blueprint import blueprint, rrd_entities
 
-    rig = a.rig if a.rig != "*" else a.path.stem.split("-", 1)[0]
+    entities = rrd_entities(a.path)
+    rigs = sorted({e.split("/", 1)[0] for e in entities if "/hand3d/" in e or "/angle_rad/" in e})
+    if a.rig != "*":
+        rigs = [a.rig]
     rec.log_file_from_path(a.path)
-    rec.send_blueprint(blueprint([rig]))
+    rec.send_blueprint(blueprint(rigs, entities, **_style(a)))
     rec.flush(timeout_sec=60.0)
-    return f"{a.path.name} as recorded (rig {rig})"
+    return f"{a.path.name} as recorded: {len(entities)} entities, rigs {', '.join(rigs) or '-'}"
 
 
 def _live(a: argparse.Namespace, rec: Any, stop: threading.Event) -> str:

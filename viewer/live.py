@@ -5,7 +5,7 @@
 The Zenoh callback only queues (key, payload, receive time); every
 `flush_s` the main loop groups the queue by key and hands it to the same
 `viewer.convert.Converter` that replays recordings, so live and replay show
-the same entities. A new rig re-sends the blueprint with its layout added.
+the same entities. A new rig, or an entity's first data, re-sends the blueprint (panels without data stay hidden).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def run_live(rec: rr.RecordingStream, zargs: argparse.Namespace, rig: str = "*",
     stop = stop or threading.Event()
     inbox: deque[tuple[str, bytes, int]] = deque()
     conv = Converter(rec, **style)
-    shown: set[str] = set()
+    shown: tuple[frozenset[str], frozenset[str]] = (frozenset(), frozenset())
     t_end = None if duration_s is None else time.monotonic() + duration_s
     with open_session(zargs) as session:
         sub = session.declare_subscriber(
@@ -43,9 +43,10 @@ def run_live(rec: rr.RecordingStream, zargs: argparse.Namespace, rig: str = "*",
             while not stop.is_set() and (t_end is None or time.monotonic() < t_end):
                 stop.wait(flush_s)
                 _drain(inbox, conv)
-                if conv.stats.rigs - shown:
-                    shown |= conv.stats.rigs
-                    rec.send_blueprint(blueprint(sorted(shown)))
+                now = (frozenset(conv.stats.rigs), frozenset(conv.stats.entities))
+                if now != shown:  # a new rig, or a panel that got its first data
+                    shown = now
+                    rec.send_blueprint(blueprint(sorted(now[0]), now[1], conv.force_max_n))
         finally:
             sub.undeclare()
             _drain(inbox, conv)

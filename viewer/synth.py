@@ -45,12 +45,13 @@ def _follow_ups(prev: GloveSample, nxt: GloveSample) -> list[Message]:
 
 
 def write_session(path: str | Path, duration_s: float = 60.0, rig: str = "demo", seed: int = 0,
-                  side: str = "right", targets: bool = True) -> dict[str, int]:
-    """Write one session to `path`; returns the messages written per key."""
+                  side: str = "right", targets: bool = True, rrd: bool = False) -> dict[str, int]:
+    """Write one session to `path` (and with `rrd` the recorder's .rrd beside it); returns the messages
+    written per key."""
     src = make_source(GloveConfig(realtime=False, rig=rig, seed=seed, side=side))
     seq: dict[str, int] = {}
     prev: GloveSample | None = None
-    with SessionWriter(path, metadata={"rig": rig}) as w:
+    with SessionWriter(path, metadata={"rig": rig}, rrd=rrd) as w:
         def put(m: Message) -> None:
             key = codec.key_for(m)
             m.seq = seq.get(key, 0)

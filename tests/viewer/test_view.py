@@ -91,3 +91,33 @@ def test_forward_kinematics_mirrors_and_flexes() -> None:
     assert abs(flat[0, tip, 2]) < 1e-6 and bent[0, tip, 2] > 0.02  # flexion curls toward the palm side (+z)
     np.testing.assert_allclose(left[..., 0], -bent[..., 0], atol=1e-6)
     assert len(strips) == 6 and strips[0].shape[0] == 1
+
+
+def test_recorder_rrd_and_view_share_one_layout(tmp_path: Path) -> None:
+    """The recorder's own .rrd holds every entity the blueprint's hand and finger panels show, and the same
+    entities as `glh view x.mcap --save` (read back with rerun's own chunk reader)."""
+    from viewer.blueprint import _has, referenced, rrd_entities
+
+    mcap = tmp_path / "demo.mcap"
+    write_session(mcap, duration_s=6.0, rrd=True)
+    recorded = rrd_entities(mcap.with_suffix(".rrd"))
+    missing = [e for e in sorted(referenced(["demo"])) if not _has(recorded, e)]
+    assert not missing, f"the recorder's .rrd lacks {missing}"
+    assert {"demo/angle_rad/measured/index", "demo/force_n/target/thumb", "demo/hand3d/target/pads",
+            "demo/target/steady_prob", "demo/latency_ms/capture_to_command"} <= recorded
+    assert not any(e.endswith("/pads") and "/hand3d/" not in e for e in recorded)  # no second 3D layout
+    assert cli.main([str(mcap), "--save", str(tmp_path / "view.rrd")]) == 0
+    assert rrd_entities(tmp_path / "view.rrd") == recorded
+    _verify(mcap.with_suffix(".rrd"))
+
+
+def test_blueprint_hides_panels_without_data() -> None:
+    from viewer.blueprint import finger_contents, rig_layout, view_names
+
+    glove_only = {f"demo/angle_rad/measured/{f}" for f in ("thumb", "index")} | {"demo/force_n/measured/index"}
+    per_quantity = {q: [f for f, _c in fingers] for q, _u, fingers in finger_contents("demo", glove_only)}
+    assert per_quantity == {"θ": ["thumb", "index"], "h": ["index"]}
+    names = view_names(rig_layout("demo", glove_only))
+    assert names[1:] == ["thumb θ (rad)", "index θ (rad)", "index h (N)"], names  # no events, commands, ...
+    full = view_names(rig_layout("demo"))
+    assert len(full) == 1 + 1 + 12 + 3 and "steady probability (model)" in full and not any("̂" in n for n in full)
