@@ -3,11 +3,12 @@
     python -c "from recorder.rrd import ROUTES; print('\\n'.join(f'{k:20} {[c.entity for c in v]}' for k, v in ROUTES.items()))"
 
 `ROUTES` maps a key kind to the columns it feeds; every entity path is a
-template over the rig and lives only here. `viewer.convert.Converter` turns
-batches of messages into those entities; the recorder's `RrdSink` and
-`glh view` (replay and live) both write through it, so a recorder .rrd and
-a converted MCAP hold the same entities and open in the same blueprint
-(`viewer.blueprint`, which names its panels' entities from this module too).
+template over the rig and lives only here. `EntityWriter` turns batches of
+decoded messages into those entities (series split per finger, the 3D hand
+by forward kinematics, `recorder.hand3d`); the recorder's `RrdSink` and `glh
+view` (replay and live, `viewer.convert.Converter`) both write through it,
+so a recorder .rrd and a converted MCAP hold the same entities and open in
+the same blueprint (`viewer.blueprint` names its panels' entities from here).
 Rows are sent with `send_columns` (one `rr.log` row costs ~100 µs, too slow
 for raw tactile frames) on four timelines:
 
@@ -42,9 +43,10 @@ from __future__ import annotations
 
 import logging
 import time
+from types import SimpleNamespace
 from collections.abc import Callable
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
@@ -55,7 +57,8 @@ import rerun as rr
 from protocol import keys
 from protocol.errors import KeyExprError
 from protocol.messages import Event, Message
-from protocol.topology import HAND_JOINTS, NODE_NAMES
+from protocol.topology import FINGERS, HAND_JOINTS, NODE_INDEX, NODE_NAMES
+from recorder.hand3d import forward
 
 log = logging.getLogger("glh.record.rrd")
 
@@ -69,7 +72,7 @@ RECORDER_ENTITY = "recorder/events"
 UNKNOWN_ENTITY = "{rig}/unknown/{tail}"
 #: latency of one hop (capture -> target, capture -> command), ms
 LATENCY_ENTITY = "{rig}/latency_ms/{hop}"
-#: the viewer's 3D hand (forward kinematics, viewer/hand3d.py): `pads` and `bones` under each
+#: the viewer's 3D hand (forward kinematics, recorder/hand3d.py): `pads` and `bones` under each
 HAND3D_MEASURED_ENTITY = "{rig}/hand3d/measured"
 HAND3D_TARGET_ENTITY = "{rig}/hand3d/target"
 HAND3D_LEGEND_ENTITY = "{rig}/hand3d/legend"
@@ -204,24 +207,232 @@ def raw_text(payload: Message | bytes) -> str:
     return repr(payload)[:512]
 
 
+def batch_of(messages: list[Message], index: np.ndarray | None = None) -> SimpleNamespace:
+    """Decoded messages of one type and shape -> a batch (live view, and rows rescued by the codec)."""
+    cols: dict[str, Any] = {}
+    for f in dataclasses.fields(messages[0]):  # type: ignore[arg-type]
+        values = [getattr(m, f.name) for m in messages]
+        kind = f.metadata["kind"]
+        if kind in ("array", "mask"):
+            cols[f.name] = np.stack(values)
+        elif kind in ("int", "float", "bool"):
+            cols[f.name] = np.array(values)
+        else:
+            cols[f.name] = values
+    return SimpleNamespace(index=np.arange(len(messages)) if index is None else index, n=len(messages), **cols)
+
+
+#: finger -> base colour (RGB) of its colour family; nodes get shades of it, distal darkest
+FINGER_COLORS: dict[str, tuple[int, int, int]] = {
+    "thumb": (214, 39, 40), "index": (255, 127, 14), "middle": (44, 160, 44),
+    "ring": (31, 119, 180), "pinky": (148, 103, 189), "palm": (127, 127, 127),
+}
+#: series style by the last part of an entity template: (line width, opacity 0..1)
+SERIES_STYLE: dict[str, tuple[float, float]] = {"measured": (2.0, 1.0), "target": (1.5, 0.45)}
+#: the model's next step as a ghost: small pads (coloured by the target force) on thin light-blue bones;
+#: opaque (Rerun draws translucent points and lines darker, hiding the measured hand behind them)
+TARGET_STYLE = {"pad_radius_m": 0.0025, "radius_per_n": 0.0, "bone": (150, 185, 235), "bone_radius_m": 0.0008}
+MEASURED_STYLE = {"pad_radius_m": PAD_RADIUS_M, "radius_per_n": PAD_RADIUS_PER_N, "bone": (200, 200, 200),
+                  "bone_radius_m": 0.0015}
+#: the colour scale in the 3D view: LEGEND_STEPS pads on a vertical bar behind the back of the hand (m)
+LEGEND_STEPS = 11
+LEGEND_Y_M = (0.01, 0.12)
+LEGEND_Z_M = -0.05
+LEGEND_RADIUS_M = 0.004
+
+
+def node_colors(nodes: tuple[str, ...], alpha: float = 1.0) -> list[tuple[int, int, int, int]]:
+    """A colour per node: its finger's family, lighter toward the palm."""
+    out = []
+    for n in nodes:
+        finger = next(f for f, ns in FINGERS.items() if n in ns)
+        k = FINGERS[finger].index(n) / max(len(FINGERS[finger]) - 1, 1)
+        base = np.array(FINGER_COLORS[finger], float)
+        rgb = base + (255 - base) * 0.55 * k
+        out.append((*rgb.astype(int).tolist(), int(255 * alpha)))
+    return out
+
+
+def finger_entities(entity: str) -> dict[str, str]:
+    return {f: FINGER_ENTITY.format(entity=entity, finger=f) for f in FINGERS}
+
+
+@dataclass
+class Stats:
+    rows: int = 0
+    skipped: dict[str, int] = field(default_factory=dict)
+    unknown: int = 0
+    keys: set[str] = field(default_factory=set)
+    rigs: set[str] = field(default_factory=set)
+    actuators: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    #: entities that received data worth a panel (series: some value not 0; text and 3D: any row)
+    entities: set[str] = field(default_factory=set)
+
+
+def _row(batch: SimpleNamespace, j: int) -> SimpleNamespace:
+    return SimpleNamespace(**{k: v[j] for k, v in vars(batch).items() if k not in ("index", "n")})
+
+
+class EntityWriter:
+    """Sends batches of decoded messages to a RecordingStream as the entities of ROUTES (see the module
+    docstring); `viewer.convert.Converter` adds payload decoding.
+
+    `force_max_n`: top of the pad colour scale. `t0_ns`: capture time of `time_s` = 0 (default: per rig,
+    the first message seen).
+    """
+
+    def __init__(self, rec: rr.RecordingStream, force_max_n: float = FORCE_MAX_N, t0_ns: int | None = None):
+        self.rec = rec
+        self.force_max_n = force_max_n
+        self.stats = Stats()
+        self._t0_ns = t0_ns
+        self._t0: dict[str, int] = {}  # rig -> capture time of time_s = 0
+        self._frame_t: dict[str, np.ndarray] = {}  # rig -> sorted capture times of its glove samples
+        self._static: set[str] = set()
+        self._skeleton: dict[str, tuple[np.ndarray, str]] = {}  # rig -> (bone lengths (25,), side)
+        #: ROUTES column kind -> how a batch of it is sent
+        self._senders: dict[str, Callable[[Column, str, SimpleNamespace, list[rr.TimeColumn]], None]] = {
+            "scalars": self._scalars, "hand3d": self._hand, "text": self._text}
+        #: key route -> what the viewer derives beyond ROUTES
+        self._derived: dict[str, Callable[[str, SimpleNamespace, list[rr.TimeColumn]], None]] = {
+            "target": self._target_hand}
+
+    # -- input -------------------------------------------------------------------------------
+    def add_batch(self, route: str, rig: str, batch: SimpleNamespace, receive_ns: np.ndarray) -> None:
+        if rig:
+            self.stats.rigs.add(rig)
+        if route == "glove/sample":
+            self._skeleton[rig] = (np.asarray(batch.bone_length_m[-1]), str(batch.side[-1]))
+            self._legend(rig)
+        if route in ("command", "hand/state") and batch.n:
+            self.stats.actuators.setdefault(rig, tuple(batch.actuator_names[0]))
+        t_cap = np.asarray(batch.t_capture_ns, np.int64)
+        times = [rr.TimeColumn(CAPTURE_TIMELINE, timestamp=t_cap.astype("datetime64[ns]")),
+                 rr.TimeColumn(RECEIVE_TIMELINE, timestamp=np.asarray(receive_ns, "datetime64[ns]"))]
+        if rig:  # time_s and frame: per rig (the recorder's own events run on its clock, not the rig's)
+            times += self._relative(rig, route, t_cap)
+        for col in ROUTES[route]:
+            self._senders[col.kind](col, col.entity.format(rig=rig), batch, times)
+        derive = self._derived.get(route)
+        if derive:
+            derive(rig, batch, times)
+        self.stats.rows += batch.n
+
+    def add_raw(self, key: str, payloads: list[Any], receive_ns: np.ndarray) -> None:
+        """Payloads of a key the table does not know: shown as text on the receive time."""
+        _r, rig, tail = route_of(key)
+        entity = UNKNOWN_ENTITY.format(rig=rig, tail=tail)
+        t = np.asarray(receive_ns, "datetime64[ns]")
+        self._send(entity, [rr.TimeColumn(CAPTURE_TIMELINE, timestamp=t),
+                            rr.TimeColumn(RECEIVE_TIMELINE, timestamp=t)],
+                   rr.TextLog.columns(text=[raw_text(p) for p in payloads], level=["DEBUG"] * len(payloads)))
+        self.stats.unknown += len(payloads)
+        self.stats.entities.add(entity)
+
+    def _relative(self, rig: str, route: str, t_cap: np.ndarray) -> list[rr.TimeColumn]:
+        t0 = self._t0.setdefault(rig, self._t0_ns if self._t0_ns is not None else int(t_cap.min()))
+        known = self._frame_t.get(rig, np.zeros(0, np.int64))
+        if route == "glove/sample":
+            known = self._frame_t[rig] = np.union1d(known, t_cap)
+        frame = np.maximum(np.searchsorted(known, t_cap, side="right") - 1, 0)
+        return [rr.TimeColumn(TIME_TIMELINE, duration=(t_cap - t0) / 1e9),
+                rr.TimeColumn(FRAME_TIMELINE, sequence=frame)]
+
+    # -- senders -------------------------------------------------------------------------------
+    def _once(self, entity: str, archetype: Any) -> None:
+        if entity not in self._static:
+            self.rec.log(entity, archetype, static=True)
+            self._static.add(entity)
+
+    def _scalars(self, col: Column, entity: str, batch: SimpleNamespace, times: list[rr.TimeColumn]) -> None:
+        values = np.asarray(col.value(batch), np.float64).reshape(batch.n, -1)  # (N, K)
+        names = tuple(col.names(_row(batch, 0))) if col.names else tuple(str(i) for i in range(values.shape[1]))
+        width, alpha = SERIES_STYLE.get(col.entity.rsplit("/", 1)[-1], (1.5, 1.0))
+        if col.per_finger:  # the 25 node series: one entity per finger, colours by finger family
+            for finger, sub in finger_entities(entity).items():
+                idx = [NODE_INDEX[n] for n in FINGERS[finger]]
+                self._once(sub, rr.SeriesLines(names=[f"{n}{col.suffix}" for n in FINGERS[finger]],
+                                               colors=node_colors(FINGERS[finger], alpha), widths=[width] * len(idx)))
+                self._send_series(sub, times, values[:, idx])
+            return
+        self._once(entity, rr.SeriesLines(names=[f"{n}{col.suffix}" for n in names], widths=[width] * len(names)))
+        self._send_series(entity, times, values)
+
+    def _send_series(self, entity: str, times: list[rr.TimeColumn], values: np.ndarray) -> None:
+        if entity not in self.stats.entities and np.any(values[np.isfinite(values)] != 0):
+            self.stats.entities.add(entity)
+        self._send(entity, times, rr.Scalars.columns(scalars=values.ravel()).partition([values.shape[1]] * len(values)))
+
+    def _text(self, col: Column, entity: str, batch: SimpleNamespace, times: list[rr.TimeColumn]) -> None:
+        rows = [_row(batch, j) for j in range(batch.n)]
+        levels = [col.level(r) if col.level else "INFO" for r in rows]
+        self._send(entity, times, rr.TextLog.columns(text=[col.value(r) for r in rows], level=levels))
+        self.stats.entities.add(entity)
+
+    def _hand(self, col: Column, entity: str, batch: SimpleNamespace, times: list[rr.TimeColumn]) -> None:
+        """The measured hand: pads at their forward-kinematics positions, size and colour = force."""
+        self._pose(entity, np.asarray(batch.bone_length_m), np.asarray(batch.angle_rad), np.asarray(batch.force_n),
+                   str(batch.side[0]), MEASURED_STYLE, times)
+
+    def _target_hand(self, rig: str, batch: SimpleNamespace, times: list[rr.TimeColumn]) -> None:
+        """The model's next step, faded; bones of the rig's glove (right-hand 18.5 cm proportions until seen)."""
+        bones, side = self._skeleton.get(rig, (np.full(len(NODE_NAMES), 0.035, np.float32), "right"))
+        self._pose(HAND3D_TARGET_ENTITY.format(rig=rig), bones, batch.angle_rad[:, 0, :], batch.force_n[:, 0, :],
+                   side, TARGET_STYLE, times)
+
+    def _legend(self, rig: str) -> None:
+        """The pad colour scale beside the hand (static): a bar of pads from 0 N to force_max_n, ticks labelled."""
+        entity = HAND3D_LEGEND_ENTITY.format(rig=rig)
+        if entity in self._static:
+            return
+        steps = np.linspace(0.0, self.force_max_n, LEGEND_STEPS)
+        pos = np.stack([np.zeros(LEGEND_STEPS), np.linspace(*LEGEND_Y_M, LEGEND_STEPS),
+                        np.full(LEGEND_STEPS, LEGEND_Z_M)], axis=1)
+        ticks = {0, LEGEND_STEPS // 2, LEGEND_STEPS - 1}
+        labels = [f"{f:g} N" if i in ticks else "" for i, f in enumerate(steps)]
+        self._once(entity, rr.Points3D(pos, colors=force_colors(steps, self.force_max_n), radii=LEGEND_RADIUS_M,
+                                       labels=labels, show_labels=True))
+        self.stats.entities.add(entity)
+
+    def _pose(self, base: str, bones: np.ndarray, angle: np.ndarray, force: np.ndarray, side: str,
+              style: dict[str, Any], times: list[rr.TimeColumn]) -> None:
+        n = len(angle)
+        pads, strips = forward(bones, angle, side)  # (N, 25, 3), [(N, L, 3)]
+        f = np.asarray(force, np.float32)
+        self._once(f"{base}/pads", rr.Points3D.from_fields(labels=list(NODE_NAMES), show_labels=False))
+        self._send(f"{base}/pads", times, rr.Points3D.columns(
+            positions=pads.reshape(-1, 3), radii=(style["pad_radius_m"] + style["radius_per_n"] * np.clip(f, 0, None)
+                                                  ).ravel(),
+            colors=force_colors(f.ravel(), self.force_max_n)).partition([pads.shape[1]] * n))
+        self._once(f"{base}/bones", rr.LineStrips3D.from_fields(colors=[style["bone"]], radii=[style["bone_radius_m"]]))
+        per_row = [s for j in range(n) for s in (st[j] for st in strips)]
+        self._send(f"{base}/bones", times, rr.LineStrips3D.columns(strips=per_row).partition([len(strips)] * n))
+        self.stats.entities.update((f"{base}/pads", f"{base}/bones"))
+
+    def _send(self, entity: str, times: list[rr.TimeColumn], columns: Any) -> None:
+        rr.send_columns(entity, indexes=times, columns=columns, recording=self.rec)
+
+
+#: routes converted first: the target hand takes its bone lengths from the glove samples
+ORDER = {"glove/sample": 0}
+
+
+
 class RrdSink:
-    """Writes one .rrd file through the viewer's converter: `add` buffers decoded messages per key, `flush`
-    sends them as column batches, `close` adds the glh blueprint and finalises the file."""
+    """Writes one .rrd file through EntityWriter (as `glh view` does): `add` buffers decoded messages per key,
+    `flush` sends them as column batches, `close` finalises the file."""
 
     def __init__(self, path: str | Path, recording_name: str | None = None, force_max_n: float = FORCE_MAX_N):
-        from viewer.convert import Converter  # here, not at import: viewer.convert imports this module
-
         self.path = Path(path)
         self.rec = rr.RecordingStream(APPLICATION_ID, send_properties=True)
         self.rec.save(str(self.path))
         if recording_name:
             self.rec.send_recording_name(recording_name)
-        self.conv = Converter(self.rec, force_max_n=force_max_n)
+        self.conv = EntityWriter(self.rec, force_max_n=force_max_n)
         self.rows = 0
         self.skipped: dict[str, int] = {}
         self._pending: dict[str, tuple[list[Any], list[int]]] = {}
         self._raw: dict[str, tuple[list[bytes], list[int]]] = {}
-        self._shown: tuple[frozenset[str], frozenset[str]] = (frozenset(), frozenset())
         self._t_sent = time.monotonic()
 
     def add(self, key: str, msg: Message, receive_ns: int) -> None:
@@ -245,9 +456,6 @@ class RrdSink:
 
     def flush(self, force: bool = False) -> None:
         """Send what is buffered, if RRD_SEND_EVERY_S passed since the last send (or `force`)."""
-        from viewer.columns import batch_of
-        from viewer.convert import ORDER
-
         if not force and time.monotonic() - self._t_sent < RRD_SEND_EVERY_S:
             return
         self._t_sent = time.monotonic()
@@ -261,12 +469,6 @@ class RrdSink:
         raw, self._raw = self._raw, {}
         for key, (payloads, times) in raw.items():
             self.conv.add_raw(key, payloads, np.array(times, np.int64))
-        shown = (frozenset(self.conv.stats.rigs), frozenset(self.conv.stats.entities))
-        if shown != self._shown:  # the blueprint follows what has data (a file cut short still has one)
-            from viewer.blueprint import blueprint
-
-            self.rec.send_blueprint(blueprint(sorted(shown[0]), shown[1], self.conv.force_max_n))
-            self._shown = shown
 
     def close(self) -> None:
         self.flush(force=True)

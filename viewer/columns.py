@@ -31,7 +31,7 @@ import numpy as np
 from protocol import codec, keys
 from protocol.errors import DecodeError, KeyExprError
 from protocol.messages import Event, Message
-from recorder.rrd import RECORDER_TOPIC
+from recorder.rrd import RECORDER_TOPIC, batch_of
 
 __all__ = ["decode_batch", "batch_of"]
 
@@ -191,18 +191,3 @@ def _by_shape(rows: list[tuple[int, Message]]) -> dict[tuple, list[tuple[int, Me
         shape = tuple(np.shape(getattr(m, f.name)) for f in dataclasses.fields(m))  # type: ignore[arg-type]
         out[(type(m), shape)].append((i, m))
     return out
-
-
-def batch_of(messages: list[Message], index: np.ndarray | None = None) -> SimpleNamespace:
-    """Decoded messages of one type and shape -> a batch (live view, and rows rescued by the codec)."""
-    cols: dict[str, Any] = {}
-    for f in dataclasses.fields(messages[0]):  # type: ignore[arg-type]
-        values = [getattr(m, f.name) for m in messages]
-        kind = f.metadata["kind"]
-        if kind in ("array", "mask"):
-            cols[f.name] = np.stack(values)
-        elif kind in ("int", "float", "bool"):
-            cols[f.name] = np.array(values)
-        else:
-            cols[f.name] = values
-    return SimpleNamespace(index=np.arange(len(messages)) if index is None else index, n=len(messages), **cols)

@@ -18,7 +18,7 @@ from recorder.writer import SessionWriter
 from viewer import cli
 from viewer.cli import _rerun_exe
 from viewer.columns import decode_batch
-from viewer.hand3d import forward
+from recorder.hand3d import forward
 from viewer.synth import write_session
 
 

@@ -1,6 +1,6 @@
-"""The 3D hand of the viewer: forward kinematics from the topology, bone lengths and joint angles.
+"""The 3D hand of the recorder's .rrd and the viewer: forward kinematics from topology, bones and angles.
 
-    python -c "from viewer.hand3d import example; pads, strips = example(); print(pads.shape, [s.shape for s in strips])"
+    python -c "from recorder.hand3d import example; pads, strips = example(); print(pads.shape, [s.shape for s in strips])"
 
 Frame (as `protocol.topology.pad_position_m`): metres, right hand, x toward
 the thumb, y from the wrist toward the fingertips, z out of the palm; the
