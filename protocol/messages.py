@@ -179,10 +179,18 @@ def message_fields(cls: type) -> tuple[dataclasses.Field, ...]:
 
 
 class Message:
-    """Base of every wire message: field-driven validation and array-aware equality."""
+    """Base of every wire message: field-driven validation and array-aware equality.
+
+    Every message type declares `rig`, `seq` and `t_capture_ns` as its first three dataclass fields;
+    they are announced here so code handling any Message may read and stamp them. (Message itself is
+    not a dataclass: these annotations add no fields.)
+    """
 
     SCHEMA: ClassVar[str]
     VERSION: ClassVar[int] = 1
+    rig: str
+    seq: int
+    t_capture_ns: int
 
     def __post_init__(self) -> None:
         self.validate()
@@ -198,7 +206,7 @@ class Message:
     def __eq__(self, other: object) -> bool:
         if type(other) is not type(self):
             return NotImplemented
-        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+        for f in message_fields(type(self)):
             a, b = getattr(self, f.name), getattr(other, f.name)
             if isinstance(a, np.ndarray):
                 if not np.array_equal(a, b):

@@ -381,7 +381,7 @@ class _File:
             if comp == "zstd":
                 raw = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
             elif comp == "lz4":
-                import lz4.frame  # type: ignore[import-not-found]
+                import lz4.frame
 
                 raw = lz4.frame.decompress(data)
             else:
@@ -668,7 +668,7 @@ class Recording:
         events: list[Event] = []
         raw_counts: dict[str, int] = {}
         for key, _log, msg in self.messages(f"glh/{info.rig}/**", t0, t1):
-            t_cap: int = msg.t_capture_ns  # type: ignore[attr-defined]
+            t_cap: int = msg.t_capture_ns
             if isinstance(msg, Event):  # the stop event sits at t_end: events are taken inclusive
                 if info.t_start_ns <= t_cap <= t_end:
                     events.append(msg)
@@ -678,7 +678,7 @@ class Recording:
             if isinstance(msg, GloveSample):
                 samples.append(msg)
             elif type(msg) in by_capture:
-                by_capture[type(msg)][msg.t_capture_ns] = msg  # type: ignore[attr-defined]
+                by_capture[type(msg)][msg.t_capture_ns] = msg
             else:
                 raw_counts[key] = raw_counts.get(key, 0) + 1
         for _k, _log, msg in self.messages(RECORDER_TOPIC, t0, t1):

@@ -50,7 +50,7 @@ class RecoverResult:
     def lost(self) -> int | None:
         """Messages lost in all (None: some count is unknown, e.g. the rest of a truncated chunk)."""
         counts = [d.messages for d in self.damage]
-        return None if any(c is None for c in counts) else sum(counts)  # type: ignore[misc]
+        return None if any(c is None for c in counts) else sum(counts)
 
     @property
     def lost_known(self) -> int:

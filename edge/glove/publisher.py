@@ -47,7 +47,7 @@ class Stamper:
 
     def __call__(self, msg: Message) -> tuple[str, bytes]:
         key = codec.key_for(msg)
-        msg.seq = self.next_seq[key]  # type: ignore[attr-defined]
+        msg.seq = self.next_seq[key]
         self.next_seq[key] += 1
         return key, codec.encode(msg)
 

@@ -58,20 +58,20 @@ class ReplaySource(GloveSource):
             events = [m for k, _l, m in rec.messages(f"glh/{self.source_rig}/event")] if self.source_rig else []
         except GlhError as e:
             raise SourceError(f"--from {self.cfg.replay_from}: {e}") from None
-        msgs = [m for m in msgs if m.rig == self.source_rig] + events  # type: ignore[attr-defined]
+        msgs = [m for m in msgs if m.rig == self.source_rig] + events
         lo = t0 if t0 is not None else -1
         hi = t1 if t1 is not None else 2**63 - 1
-        msgs = [m for m in msgs if lo <= m.t_capture_ns <= hi  # type: ignore[attr-defined]
-                and (isinstance(m, Event) or m.t_capture_ns < hi or t1 is None)]  # type: ignore[attr-defined]
+        msgs = [m for m in msgs if lo <= m.t_capture_ns <= hi
+                and (isinstance(m, Event) or m.t_capture_ns < hi or t1 is None)]
         if not any(isinstance(m, GloveSample) for m in msgs):
             what = f"episode {self.cfg.episode}" if self.cfg.episode is not None else "the recording"
             raise SourceError(f"--from {self.cfg.replay_from}: {what} has no glove samples to replay")
         rank = {Event: 0, GloveSample: 2}
-        msgs.sort(key=lambda m: (m.t_capture_ns, rank.get(type(m), 1)))  # type: ignore[attr-defined]
+        msgs.sort(key=lambda m: (m.t_capture_ns, rank.get(type(m), 1)))
         self._messages = msgs
-        self._rec0_ns = msgs[0].t_capture_ns  # type: ignore[attr-defined]
+        self._rec0_ns = msgs[0].t_capture_ns
         log.info("replaying %d messages of rig %s (%.1f s at %.2gx) as rig %s", len(msgs), self.source_rig,
-                 (msgs[-1].t_capture_ns - self._rec0_ns) / 1e9, self.cfg.speed, self.cfg.rig)  # type: ignore
+                 (msgs[-1].t_capture_ns - self._rec0_ns) / 1e9, self.cfg.speed, self.cfg.rig)
 
     @property
     def exhausted(self) -> bool:
@@ -84,9 +84,9 @@ class ReplaySource(GloveSource):
         horizon = self._rec0_ns + (t_capture_ns - self._wall0_ns) * speed
         out: list[Message] = []
         msgs = self._messages
-        while self._next < len(msgs) and msgs[self._next].t_capture_ns <= horizon:  # type: ignore[attr-defined]
+        while self._next < len(msgs) and msgs[self._next].t_capture_ns <= horizon:
             m = msgs[self._next]
-            t_new = self._wall0_ns + int((m.t_capture_ns - self._rec0_ns) / speed)  # type: ignore[attr-defined]
+            t_new = self._wall0_ns + int((m.t_capture_ns - self._rec0_ns) / speed)
             out.append(dataclasses.replace(m, rig=self.cfg.rig, t_capture_ns=t_new))  # type: ignore[type-var]
             self._next += 1
         return out

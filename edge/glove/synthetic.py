@@ -197,7 +197,7 @@ class SyntheticSource(GloveSource):
         span_s = max(t1_s - t0_s, 1e-9)
         out: list[Message] = []
         for ts, msg in (self._raw_content(t0_s, t1_s) if content is None else content):
-            msg.t_capture_ns = int(t0_ns + (ts - t0_s) / span_s * (t1_ns - t0_ns))  # type: ignore[attr-defined]
+            msg.t_capture_ns = int(t0_ns + (ts - t0_s) / span_s * (t1_ns - t0_ns))
             out.append(msg)
         out.sort(key=lambda m: m.t_capture_ns)
         return out

@@ -79,7 +79,7 @@ def run(cfg: HandConfig, zargs: argparse.Namespace, stop: threading.Event | None
         def emit(msg: Message) -> None:
             key = codec.key_for(msg)
             with lock:
-                msg.seq = seq[key]  # type: ignore[attr-defined]
+                msg.seq = seq[key]
                 seq[key] += 1
                 pubs[key].put(codec.encode(msg, validate=False))  # built (validated) by the loop just now
 

@@ -70,7 +70,7 @@ def run_episode(spec: EpisodeSpec, world: SimWorld | None = None) -> EpisodeResu
 
     def emit(msg: Message) -> None:
         key = codec.key_for(msg)
-        msg.seq = seqs[key]  # type: ignore[attr-defined]
+        msg.seq = seqs[key]
         seqs[key] += 1
         out.append(msg)
 

@@ -49,5 +49,5 @@ class SimSource(GloveSource):
         msgs = self._pending.pop(0)
         sample_t = next(m.t_capture_ns for m in reversed(msgs) if isinstance(m, GloveSample))
         for m in msgs:
-            m.t_capture_ns = max(0, t_capture_ns + (m.t_capture_ns - sample_t))  # type: ignore[attr-defined]
+            m.t_capture_ns = max(0, t_capture_ns + (m.t_capture_ns - sample_t))
         return msgs

@@ -165,8 +165,8 @@ def run(cfg: WorldConfig, zargs: argparse.Namespace, stop: threading.Event | Non
 
         def emit(msg: Message) -> None:
             key = codec.key_for(msg)
-            msg.seq = seqs.get(key, 0)  # type: ignore[attr-defined]
-            seqs[key] = msg.seq + 1  # type: ignore[attr-defined]
+            msg.seq = seqs.get(key, 0)
+            seqs[key] = msg.seq + 1
             pubs[key].put(codec.encode(msg))
 
         sub = session.declare_subscriber(keys.command(rig), lambda s: cmds.offer(str(s.key_expr), s.payload.to_bytes()))
