@@ -14,7 +14,8 @@ file cannot run code) in the nanoGPT manner:
     train         train config and per-epoch history
 
 `load_model(path)` alone rebuilds the model; a corrupted file, a file that is
-not a glh checkpoint, another format or model version, or weights that do not
+not a glh checkpoint, another format or model version, a config that is not a
+table, weights holding NaN/inf (a diverged training) or weights that do not
 fit the config each raise CheckpointError naming what does not match.
 """  # noqa: E501 - one-line examples, pasted whole
 
@@ -100,18 +101,25 @@ def make_checkpoint(model: GraspModel, prov: dict[str, Any], train: dict[str, An
 
 def save_checkpoint(ckpt: dict[str, Any], path: str | Path) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save(ckpt, tmp)
-    tmp.replace(path)  # never leave a half-written checkpoint under the real name
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save(ckpt, tmp)
+        tmp.replace(path)  # never leave a half-written checkpoint under the real name
+    except (OSError, RuntimeError) as e:
+        tmp.unlink(missing_ok=True)
+        reason = getattr(e, "strerror", None) or str(e).strip().splitlines()[-1].split("strerror: ")[-1][-160:]
+        raise CheckpointError(f"{path}: cannot write the checkpoint ({reason})") from None
     return path
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
     """Read and check a checkpoint dict (not yet a model); CheckpointError says what is wrong."""
     path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(f"{path}: is a directory, not a checkpoint file (give the .pt that `glh train --out` wrote)")
     if not path.is_file():
-        raise CheckpointError(f"{path}: no such checkpoint file")
+        raise CheckpointError(f"{path}: no such checkpoint file (train one: glh train --data DIR --out FILE.pt)")
     try:
         ck = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - truncated, corrupted, or not a torch file at all
@@ -128,13 +136,22 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     for k in ("config", "state_dict", "normalisation", "model_id", "provenance"):
         if k not in ck:
             raise CheckpointError(f"{path}: checkpoint lacks {k!r}")
+    for k in ("config", "state_dict"):
+        if not isinstance(ck[k], dict):
+            raise CheckpointError(f"{path}: checkpoint {k!r} is a {type(ck[k]).__name__}, not a table; "
+                                  f"write checkpoints with `glh train`")
+    for name, v in ck["state_dict"].items():
+        if isinstance(v, torch.Tensor) and v.is_floating_point() and not bool(torch.isfinite(v).all()):
+            bad = int((~torch.isfinite(v)).sum())
+            raise CheckpointError(f"{path}: tensor {name!r} holds NaN/inf ({bad} of {v.numel()} values); "
+                                  f"the training diverged: retrain (a lower --lr, or an earlier epoch's checkpoint)")
     return ck
 
 
 def model_from_checkpoint(ck: dict[str, Any], path: str | Path = "<checkpoint>") -> GraspModel:
     try:
         cfg = TKSTGNConfig.from_dict(dict(ck["config"]))
-    except (ConfigError, TypeError) as e:
+    except (ConfigError, TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: model config does not fit this build: {e}") from None
     model = build_model(cfg)
     try:
