@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import sys
 
+from protocol.errors import GlhError
+from protocol.paths import output_file
+
 #: benchmark -> ("module:function", what it measures)
 BENCHES: dict[str, tuple[str, str]] = {
     "recorder": ("recorder.bench:main", "sustained zero-loss recording rate over Zenoh vs the bare mcap writer"),
@@ -34,6 +37,21 @@ def main(argv: list[str] | None = None) -> int:
     if argv[0] not in BENCHES:
         print(f"glh bench: unknown benchmark {argv[0]!r}; known: {', '.join(BENCHES)}", file=sys.stderr)
         return 2
+    prog = f"glh bench {argv[0]}"
+    try:  # every benchmark writes --json at its end: check it before minutes of measuring
+        for path in json_paths(argv[1:]):
+            output_file(path, "--json")
+    except GlhError as e:
+        print(f"{prog}: {e}", file=sys.stderr)
+        return 2
     from deploy.cli import run_entry
 
-    return run_entry(BENCHES[argv[0]][0], argv[1:], f"glh bench {argv[0]}")
+    return run_entry(BENCHES[argv[0]][0], argv[1:], prog)
+
+
+def json_paths(argv: list[str]) -> list[str]:
+    """The FILE of each `--json FILE` / `--json=FILE` (none when asking for --help)."""
+    if "-h" in argv or "--help" in argv:
+        return []
+    return [argv[i + 1] for i, x in enumerate(argv[:-1]) if x == "--json"] + \
+        [x.split("=", 1)[1] for x in argv if x.startswith("--json=")]

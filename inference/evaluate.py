@@ -28,6 +28,7 @@ import torch
 
 from inference.dataset import Episode, Windows, load_episodes, make_windows
 from protocol.errors import GlhError
+from protocol.paths import output_file
 from protocol.topology import NODE_NAMES
 
 CONTACT_N = 0.05  # a pad is in contact above this force (N)
@@ -145,6 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     torch.set_num_threads(args.threads)
     try:
+        if args.json:
+            output_file(args.json, "--json")
         rows = evaluate(args.checkpoint, args.data, args.split, from_phase=args.from_phase)
     except GlhError as e:
         print(f"glh eval: {e}", file=sys.stderr)

@@ -43,6 +43,7 @@ from inference.evaluate import baseline_metrics, metrics, predict_windows
 from inference.fast import resolve_device
 from inference.model import MODEL_NAMES, GraspModel, TKSTGNConfig, build_model, exp_weights
 from protocol.errors import ConfigError, GlhError
+from protocol.paths import output_file
 
 log = logging.getLogger("glh.train")
 
@@ -326,6 +327,8 @@ def main(argv: list[str] | None = None) -> int:
                           from_phase=args.from_phase, augment=args.augment, force_loss=args.force_loss,
                           seed=args.seed, device=args.device,
                           threads=args.threads, progress=not args.no_progress)
+        if args.out:
+            output_file(args.out, "--out", "tk-stgn.pt")  # before the training, not after it
         episodes = load_episodes(args.data, min_len=model_cfg.history + model_cfg.horizon,
                                  from_phase=args.from_phase or None)
         res = train(episodes, model_cfg, cfg, argv=["glh", "train", *(sys.argv[1:] if argv is None else argv)],

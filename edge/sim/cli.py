@@ -25,6 +25,7 @@ from edge.sim.scene import build_mjcf
 from edge.sim.world import Randomization
 from protocol import objects as catalogue
 from protocol.errors import GlhError
+from protocol.paths import output_dir, output_file
 
 
 def _objects(spec: str) -> list[str]:
@@ -115,6 +116,10 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if a.grasps < 1:
             raise SystemExit("glh sim: --grasps must be at least 1")
+        if a.cmd == "demos":
+            output_dir(a.out, "--out")
+        elif a.json:
+            output_file(a.json, "--json")
         rnd = Randomization.paper() if a.randomize else Randomization()
         todo = specs(_objects(a.objects), [d.strip() for d in a.demonstrators.split(",") if d.strip()], a.grasps,
                      a.seed, raw=a.cmd == "demos" and not a.no_raw, rnd=rnd)

@@ -64,14 +64,15 @@ def _safe(label: str) -> str:
 
 
 def parse_checkpoints(items: list[str]) -> dict[str, str]:
+    """approach -> checkpoint path; each file is loaded here, so a bad one is one CheckpointError line
+    before any attempt runs (not a traceback from a worker)."""
+    from inference.checkpoint import load_model
+
     out = {}
     for it in items:
-        if "=" in it:
-            a, path = it.split("=", 1)
-        else:
-            from inference.checkpoint import load_checkpoint
-
-            a, path = load_checkpoint(it)["config"]["model"], it
+        a, path = it.split("=", 1) if "=" in it else (None, it)
+        model, _ck = load_model(path)
+        a = a if a is not None else model.cfg.model
         if a not in LEARNED:
             raise ValueError(f"--checkpoint {it}: approach {a!r} is not a learned approach ({', '.join(LEARNED)})")
         out[a] = path
@@ -115,9 +116,16 @@ def main(argv: list[str] | None = None) -> int:
             plan.fig_objects = tuple(o for o in ("pitaya", "bottleP") if o in plan.objects) or plan.objects[:2]
         if args.attempts < 1:
             raise ValueError("--attempts must be at least 1")
+        from edge.hand.profile import load_profile
+        from protocol.paths import output_dir, output_file
+
+        for hand in sorted({c.hand for c in plan.cells if c.approach != "human"}):
+            load_profile(hand)  # an unknown --hand is one line now, not a traceback from every worker
         given = parse_checkpoints(args.checkpoint)
-        out = Path(args.out or f"grasp-report/{plan.name}{'-quick' if args.quick else ''}")
+        out = output_dir(args.out or f"grasp-report/{plan.name}{'-quick' if args.quick else ''}", "--out")
         cache = Path(args.cache_dir or "grasp-report/cache")
+        if args.json:
+            output_file(args.json, "--json")
         ts = P.TrainSpec.quick() if args.quick else P.TrainSpec()
         ts = dataclasses.replace(ts, grasps=args.train_grasps or ts.grasps, epochs=args.train_epochs or ts.epochs,
                                  seed=args.seed)
@@ -128,6 +136,7 @@ def main(argv: list[str] | None = None) -> int:
                 if c.approach in given and c.train_objects == P.SEEN:
                     ckpt[(c.approach, c.train_objects)] = given[c.approach]
                 else:
+                    output_dir(cache, "--cache-dir")
                     ckpt[(c.approach, c.train_objects)] = str(P.ensure_checkpoint(
                         c.approach, cache, c.train_objects, ts, args.jobs, not args.no_progress))
         todo: list[AttemptSpec] = []
@@ -145,8 +154,6 @@ def main(argv: list[str] | None = None) -> int:
         print("glh bench grasp: interrupted while preparing (demonstrations and checkpoints already in the "
               "cache are kept)", file=sys.stderr)
         return 130
-    from protocol.errors import GlhError  # noqa: F401 - CheckpointError / DatasetError are GlhErrors
-
     from protocol import codec
     from protocol.messages import Event
     from recorder import metrics as M

@@ -1,0 +1,55 @@
+"""Output paths checked before the work, so a bad `--out` / `--json` is one line up front, not a traceback at the end.
+
+    python -c "from protocol.paths import output_file; output_file('/proc/x.json', '--json')"
+
+`output_file(path, flag)`: the file can be created (its folder is made if missing) and is not a
+folder; `output_dir(path, flag)`: the folder exists or can be made, and files can be created in it.
+Both probe by creating (and removing) a hidden file, the only test that holds for read-only mounts,
+/proc and full disks alike, and raise ConfigError naming the flag, the path and the reason.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from protocol.errors import ConfigError
+
+
+def _probe(folder: Path, flag: str, path: Path) -> None:
+    probe = folder / f".glh-write-test-{os.getpid()}"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with open(probe, "wb"):
+            pass
+        probe.unlink()
+    except OSError as e:
+        raise ConfigError(f"{flag} {path}: cannot write there ({e.strerror or e}); choose another path") from None
+
+
+def _first_non_folder(path: Path) -> Path | None:
+    """The nearest existing ancestor (or path itself) that is a file, where a folder is needed."""
+    for p in (path, *path.parents):
+        if p.exists():
+            return None if p.is_dir() else p
+    return None
+
+
+def output_file(path: str | Path, flag: str, example: str = "out.json") -> Path:
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{flag} {path}: is a folder; name a file in it, e.g. {path / example}")
+    blocker = _first_non_folder(path.parent)
+    if blocker is not None:
+        raise ConfigError(f"{flag} {path}: {blocker} is a file, not a folder; choose another path")
+    _probe(path.parent, flag, path)
+    return path
+
+
+def output_dir(path: str | Path, flag: str) -> Path:
+    path = Path(path)
+    blocker = _first_non_folder(path)
+    if blocker is not None:
+        raise ConfigError(f"{flag} {path}: {blocker} is a file, not a folder; choose another path")
+    _probe(path, flag, path)
+    return path
