@@ -33,6 +33,7 @@ import numpy as np
 from edge.glove.calibration import MODELS, Calibration, fit
 from edge.glove.tactile import DEFAULT_BAUD, TactileReader
 from protocol.errors import ConfigError, SourceError
+from protocol.paths import output_file
 from protocol.topology import NODE_NAMES, NUM_NODES
 
 G_STANDARD = 9.80665  # m/s², weight of a mass in N = kg * g
@@ -197,7 +198,7 @@ def run(
     stdout = stdout or sys.stdout
     stderr = stderr or sys.stderr
     try:
-        with TactileReader(cfg.port, cfg.baud, calibration=None) as reader:
+        with TactileReader(cfg.port, cfg.baud, calibration=None, port_flag="--port") as reader:
             board_id = _first_board_id(reader, cfg)
             if cfg.glove_id is not None and cfg.glove_id != board_id:
                 raise _Abort(f"the board on {cfg.port} reports id {board_id}, not --glove-id {cfg.glove_id}", EXIT_FAIL)
@@ -298,6 +299,11 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     if args.model == "poly2" and len({w.newtons for w in args.weights}) < 2:
         print("glh calibrate: error: --model poly2 needs at least 2 different weights", file=sys.stderr)
+        return EXIT_USAGE
+    try:  # before the guided procedure, not after it
+        output_file(args.out, "--out", "glove-1.toml")
+    except ConfigError as e:
+        print(f"glh calibrate: {e}", file=sys.stderr)
         return EXIT_USAGE
     if not logging.getLogger().handlers:  # standalone: show the fit's warnings readably
         logging.basicConfig(level=logging.WARNING, format="glh calibrate: %(levelname)s: %(message)s")

@@ -195,7 +195,7 @@ class ReaderStats(TactileStats):
     thread_errors: int = 0
 
 
-_HELP = "check the port path, its permissions (dialout group), the cable, and --tactile-port"
+_HELP = "check the port path, its permissions (dialout group), the cable, and {flag}"
 
 
 class TactileReader:
@@ -221,7 +221,9 @@ class TactileReader:
         read_timeout_s: float = 0.05,
         reopen_backoff_s: tuple[float, float] = (0.05, 2.0),
         max_pending: int = 4096,
+        port_flag: str = "--tactile-port",
     ) -> None:
+        self.port_flag = port_flag  # the command-line flag the error hint names
         if isinstance(port, serial.SerialBase):
             self._port_obj: serial.SerialBase | None = port
             self.port_name = str(port.port or port)
@@ -259,7 +261,8 @@ class TactileReader:
         try:
             self._ser = self._open_port()
         except (serial.SerialException, OSError, ValueError) as e:
-            raise SourceError(f"tactile board: cannot open {self.port_name!r}: {e}; {_HELP}") from e
+            raise SourceError(f"tactile board: cannot open {self.port_name!r}: {e}; "
+                              f"{_HELP.format(flag=self.port_flag)}") from e
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name=f"tactile-reader {self.port_name}", daemon=True)
         self._thread.start()
