@@ -14,14 +14,23 @@ import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("protocol", "edge", "inference", "recorder", "viewer", "deploy", "tests")
+
+
+def packages() -> list[str]:
+    """The shipped packages as pyproject.toml lists them (so a new package is scanned too), and tests/."""
+    import tomllib
+
+    find = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]
+    return sorted({pattern.rstrip("*.") for pattern in find["include"]}) + ["tests"]
+
+
 SUFFIXES = {".py", ".md", ".toml"}
 DEAD = re.compile(r"SPEC §|SPEC\.md|protocols\.md|\.\./shared|\bissue \d+", re.IGNORECASE)
 
 
 def shipped_text_files() -> list[Path]:
     files = [ROOT / "README.md", ROOT / "pyproject.toml"]
-    for pkg in PACKAGES:
+    for pkg in packages():
         files += [p for p in sorted((ROOT / pkg).rglob("*"))
                   if p.suffix in SUFFIXES and p.is_file() and "__pycache__" not in p.parts]
     return [p for p in files if p.resolve() != Path(__file__).resolve()]
@@ -33,6 +42,7 @@ def test_the_scan_sees_the_tree():
     assert {"README.md", "edge/hand/README.md", "recorder/FORMAT.md", "protocol/keys.py",
             "edge/hand/profiles/inspire-right.toml"} <= names
     assert len(files) > 100
+    assert {"protocol", "edge", "inference", "recorder", "viewer", "deploy", "tests"} <= set(packages())
 
 
 def test_pattern_catches_each_kind_of_dead_reference():
