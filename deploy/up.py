@@ -28,6 +28,7 @@ used by glh up's own session; `--connect` replaces the local router endpoint.
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import signal
 import subprocess
@@ -43,6 +44,8 @@ from protocol import codec, keys
 from protocol.config import read_toml
 from protocol.errors import ConfigError, DecodeError, GlhError
 from protocol.messages import Event
+from protocol.statusline import ENV_EVERY_S as STATUS_ENV
+from protocol.statusline import StatusLine
 from protocol.zenoh_args import add_zenoh_args, default_endpoint, open_session, zenoh_argv
 
 DEFAULT_CONFIG = Path(__file__).with_name("local.toml")
@@ -137,7 +140,9 @@ class Child:
     def start(self) -> None:
         # own process group: the terminal's Ctrl-C goes to glh up only, which stops children in order;
         # die_with_parent: the kernel sends SIGTERM if glh up dies without stopping them (SIGKILL)
-        self.proc = spawn_glh(*self.argv, bufsize=1, die_with_parent=True, process_group=0)
+        # env: its status lines come to us, not into a log, so every second (protocol/statusline.py)
+        self.proc = spawn_glh(*self.argv, bufsize=1, die_with_parent=True, process_group=0,
+                              env={**os.environ, STATUS_ENV: "1"})
         self.reader = threading.Thread(target=self._read, args=(self.proc,), daemon=True)
         self.reader.start()
 
@@ -428,7 +433,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"glh up: {mode}: {', '.join(c.name for c in children)} on {endpoint}; Ctrl-C stops",
           file=sys.stderr)
     board = Scoreboard(rigs)
-    tty = sys.stdout.isatty()
+    dash = StatusLine(sys.stdout)  # redrawn on a terminal; into a pipe or log every 10 s, and at the end
     sup: Supervisor | None = None
     try:
         with open_session(zargs, stop=stop) as session:
@@ -457,22 +462,25 @@ def main(argv: list[str] | None = None) -> int:
             sup = Supervisor(children, on_event=record_crash, wait_ready=wait_ready, signals=sig)
             with sup:
                 t_end = time.monotonic() + a.duration if a.duration else None
-                shown = 0
-                while not stop.wait(1.0):
-                    sup.poll()
+                shown_now = False
+
+                def dashboard() -> list[str]:
                     width = shutil.get_terminal_size((160, 20)).columns
                     lines = [f"{c.name:<12} {c.status}"[:width] for c in children]
-                    lines += [line[:width] for line in mon.lines()] + [board.line()]
-                    if tty and shown:
-                        sys.stdout.write(f"\x1b[{shown}F")
-                    sys.stdout.write("\n".join(f"{line}\x1b[K" if tty else line for line in lines) + "\n")
-                    sys.stdout.flush()
-                    shown = len(lines)
+                    return lines + [line[:width] for line in mon.lines()] + [board.line()]
+
+                while not stop.wait(1.0):
+                    sup.poll()
+                    shown_now = dash.show(dashboard())
                     if a.sim and sup.finished("world"):
-                        print("glh up: every world finished its grasps", file=sys.stderr)
                         break
                     if t_end and time.monotonic() >= t_end:
                         break
+                if not shown_now:  # the last state is always shown
+                    dash.show(dashboard(), force=True)
+                dash.end()
+                if a.sim and sup.finished("world"):
+                    print("glh up: every world finished its grasps", file=sys.stderr)
     except KeyboardInterrupt:  # Ctrl-C before glh up's own session opened (nothing started yet)
         return 130
     except GlhError as e:

@@ -25,10 +25,11 @@ malformed reaches the model. One missing sample of the owner is bridged (the
 mean of its neighbours), so a loss costs that sample's target only; a longer
 gap restarts the window: no target until M fresh samples.
 Runs on CUDA when present (--device auto) and through ONNX Runtime on CPU
-when it is installed (--backend auto). A status line on stderr every second:
-rigs, targets/s, batch size, P-Time (glove capture -> target published)
-p50/p99, forward time, gaps, bridged, rejected, foreign, out-of-order, skewed
-and shed samples.
+when it is installed (--backend auto). A status line on stderr (redrawn in
+place on a terminal, every 10 s into a log): rigs, targets/s, batch size,
+P-Time (glove capture -> target published) p50/p99, forward time, gaps,
+bridged, rejected, foreign, out-of-order, skewed and shed samples ("idle"
+and no figures before the first sample).
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ from protocol.messages import ANGLE_MAX_RAD, FORCE_MAX_N, GloveSample, Target
 from protocol.ownership import StreamOwner, publisher_id
 from protocol.ratelog import RateLimitedLog
 from protocol.shutdown import stop_on_signals
+from protocol.statusline import StatusLine, num
 from protocol.zenoh_args import add_zenoh_args, open_session
 
 log = logging.getLogger("glh.infer")
@@ -269,10 +271,14 @@ def _pct(d: deque, q: float) -> float:
 
 def status_line(model_id: str, backend: str, device: str, bank: WindowBank, st: ServiceStats, rate: float) -> str:
     b = bank.stats
-    return (f"infer [{model_id} {backend}/{device}] rigs={len(bank.rigs)} {rate:6.1f} targets/s "
-            f"batch~{_pct(st.batch, 50):.0f} "
-            f"P-Time p50 {_pct(st.ptime_ms, 50):.2f} ms p99 {_pct(st.ptime_ms, 99):.2f} ms "
-            f"forward p50 {_pct(st.forward_ms, 50):.3f} ms  gaps={b.gaps} bridged={b.interpolated} "
+    if not st.ptime_ms:  # nothing served yet: no figures to show (never `nan`)
+        timing = "idle: no glove samples yet"
+    else:
+        timing = (f"batch~{num(_pct(st.batch, 50), '.0f')} "
+                  f"P-Time p50 {num(_pct(st.ptime_ms, 50))} ms p99 {num(_pct(st.ptime_ms, 99))} ms "
+                  f"forward p50 {num(_pct(st.forward_ms, 50), '.3f')} ms" + ("  (idle)" if rate == 0 else ""))
+    return (f"infer [{model_id} {backend}/{device}] rigs={len(bank.rigs)} {rate:6.1f} targets/s {timing}  "
+            f"gaps={b.gaps} bridged={b.interpolated} "
             f"rejected={b.rejected} foreign={b.foreign} out-of-order={b.out_of_order} skewed={b.skewed} "
             f"shed={b.shed}")
 
@@ -349,6 +355,7 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
         tokens: dict[str, zenoh.LivelinessToken] = {}
         t_start = time.monotonic()
         t_status, n_status = t_start + cfg.status_every_s, 0
+        status = StatusLine()  # redrawn on a terminal, every 10 s into a log
         try:
             while not stop.is_set():
                 wake.clear()
@@ -402,14 +409,14 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
                             log.info("infer: rig %s went silent", r)
                     if cfg.status_every_s:
                         rate = (st.targets - n_status) / max(now - t_status + cfg.status_every_s, 1e-9)
-                        print(status_line(model_id, predict.backend, predict.device, bank, st, rate),
-                              file=sys.stderr, flush=True)
+                        status.show(status_line(model_id, predict.backend, predict.device, bank, st, rate))
                     t_status, n_status = now + (cfg.status_every_s or 1.0), st.targets
                 if cfg.max_targets and st.targets >= cfg.max_targets:
                     break
                 if cfg.duration_s and now - t_start >= cfg.duration_s:
                     break
         finally:
+            status.end()
             sub.undeclare()
             bank.warn.flush()
             for tok in tokens.values():

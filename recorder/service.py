@@ -29,7 +29,8 @@ rotate by size or duration between two messages, so no message straddles a
 boundary; episodes and seq tracking continue into the next part. Seq gaps
 are tracked per publisher (the Zenoh id in each sample's timestamp), so two
 inference hosts publishing the same target key are not counted as gaps. A status
-line on stderr every second: rate, totals, gaps, flagged, backlog, file size.
+line on stderr (redrawn in place on a terminal, every 10 s into a log): rate,
+totals, gaps, flagged, backlog, file size.
 """
 
 from __future__ import annotations
@@ -37,7 +38,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
 import threading
 import time
 from collections import deque
@@ -48,6 +48,7 @@ from typing import Literal
 from protocol import keys
 from protocol.errors import ConfigError
 from protocol.ratelog import RateLimitedLog
+from protocol.statusline import StatusLine
 from recorder.writer import OTHER, RecorderError, SessionWriter, WriterStats, check_header
 
 #: bookkeeping bytes counted per queued message on top of its payload (tuple, bytes object, timestamp)
@@ -299,6 +300,7 @@ def run(cfg: RecordConfig, zargs: argparse.Namespace, stop: threading.Event | No
                 ready.set()
             t0 = time.monotonic()
             t_status, n_status = t0 + status_every_s, 0
+            status = StatusLine()  # redrawn on a terminal, every 10 s into a log
             try:
                 while True:
                     drained = _drain(inbox, session, cfg.max_messages)
@@ -307,8 +309,7 @@ def run(cfg: RecordConfig, zargs: argparse.Namespace, stop: threading.Event | No
                     now = time.monotonic()
                     if status_every_s and now >= t_status:
                         total = session.totals().messages
-                        print(status_line(session, total - n_status, now - t_status + status_every_s, inbox),
-                              file=sys.stderr, flush=True)
+                        status.show(status_line(session, total - n_status, now - t_status + status_every_s, inbox))
                         t_status, n_status = now + status_every_s, total
                         inbox.warn.flush()
                     if stop.is_set() or (cfg.duration_s and now - t0 >= cfg.duration_s) or (
@@ -320,6 +321,7 @@ def run(cfg: RecordConfig, zargs: argparse.Namespace, stop: threading.Event | No
             except RecorderError as e:  # the disk failed: stop writing, finalise what can be
                 failure = e
             finally:
+                status.end()
                 inbox.close()  # no callback waits any more: undeclaring cannot hang on one
                 deadline = time.monotonic() + cfg.shutdown_s
                 token.undeclare()

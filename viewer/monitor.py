@@ -28,6 +28,7 @@ from protocol import codec, keys
 from protocol.errors import DecodeError, KeyExprError
 from protocol.messages import Event, GloveSample
 from protocol.shutdown import stop_on_signals
+from protocol.statusline import StatusLine
 from protocol.topology import finger_slices
 from protocol.zenoh_args import add_zenoh_args, open_session
 
@@ -127,21 +128,19 @@ def run(zargs: argparse.Namespace, rig: str = "*", duration_s: float | None = No
         stop: threading.Event | None = None, out=sys.stdout) -> Monitor:
     stop = stop or threading.Event()
     mon = Monitor(rig)
-    tty = out.isatty()
+    board = StatusLine(out)  # redrawn in place on a terminal; into a pipe or log every 10 s, and at the end
     with open_session(zargs) as session:
         subs = [session.declare_subscriber(k, lambda s: mon.on_payload(str(s.key_expr), s.payload.to_bytes()))
                 for k in (keys.glove_sample(rig), keys.event(rig))]
         t_end = time.monotonic() + duration_s if duration_s else None
-        shown = 0
+        shown_now = False
         while not stop.wait(every_s):
-            lines = mon.lines()
-            if tty and shown:
-                out.write(f"\x1b[{shown}F")  # back to the first line we drew
-            out.write("\n".join(f"{line}\x1b[K" if tty else line for line in lines) + "\n")
-            out.flush()
-            shown = len(lines)
+            shown_now = board.show(mon.lines())
             if t_end and time.monotonic() >= t_end:
                 break
+        if not shown_now:
+            board.show(mon.lines(), force=True)
+        board.end()
         for s in subs:
             s.undeclare()
     return mon

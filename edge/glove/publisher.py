@@ -8,7 +8,8 @@
 Publishes `glh/<rig>/glove/sample` at --rate (15 Hz), `glh/<rig>/glove/raw/{tactile,mocap}`
 at their native rates, `glh/<rig>/event`, and holds the liveliness token
 `glh/<rig>/alive/glove`. Every key gets its own contiguous `seq` from 0.
-A status line on stderr every second: rate, samples, raw frames, errors.
+A status line on stderr (redrawn in place on a terminal, every 10 s into a
+log): rate, samples, raw frames, errors.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from protocol import codec, keys
 from protocol.errors import GlhError
 from protocol.messages import Event, GloveSample, Message
 from protocol.shutdown import stop_on_signals
+from protocol.statusline import StatusLine
 from protocol.zenoh_args import add_zenoh_args, open_session
 
 log = logging.getLogger("glh.glove")
@@ -80,6 +82,7 @@ def run(cfg: GloveConfig, zargs: argparse.Namespace, stop: threading.Event | Non
         t_start = time.monotonic()
         t_next = t_start
         t_status = t_start + status_every_s
+        status = StatusLine()  # redrawn on a terminal, every 10 s into a log
         try:
             while not stop.is_set():
                 if cfg.realtime:
@@ -101,7 +104,7 @@ def run(cfg: GloveConfig, zargs: argparse.Namespace, stop: threading.Event | Non
                 now = time.monotonic()
                 if status_every_s and now >= t_status:
                     t_status = now + status_every_s
-                    print(status_line(cfg, stats, source, now - t_start), file=sys.stderr, flush=True)
+                    status.show(status_line(cfg, stats, source, now - t_start))
                 if cfg.max_samples and stats.samples >= cfg.max_samples:
                     break
                 if getattr(source, "exhausted", False):  # replay: the recording has ended
@@ -109,6 +112,7 @@ def run(cfg: GloveConfig, zargs: argparse.Namespace, stop: threading.Event | Non
                 if cfg.duration_s and now - t_start >= cfg.duration_s:
                     break
         finally:
+            status.end()
             token.undeclare()
             for p in publishers.values():
                 p.undeclare()

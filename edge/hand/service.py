@@ -29,6 +29,7 @@ from protocol import codec, keys
 from protocol.errors import DecodeError
 from protocol.messages import Event, GloveSample, Message, Target
 from protocol.ownership import publisher_id
+from protocol.statusline import StatusLine
 from protocol.zenoh_args import open_session
 
 log = logging.getLogger("glh.hand")
@@ -152,13 +153,15 @@ def emit_safe(emit, ctl: HandController, driver: HandDriver, rig: str, profile: 
 
 def _status(cfg: HandConfig, inbox: Inbox, driver: HandDriver, st: LoopStats, quiet: threading.Event) -> None:
     t0 = time.monotonic()
+    line = StatusLine()  # redrawn on a terminal, every 10 s into a log
     while not quiet.wait(cfg.status_every_s):
         inbox.warn.flush()  # the counts of drops folded since the last line
         lat = np.array(st.latency_ms[-100:])
-        print(f"hand {cfg.controller.rig} [{driver.name}] t={time.monotonic() - t0:5.1f}s "
-              f"commands={st.commands} rx={dict(inbox.received)} dropped={dict(inbox.dropped)} "
-              f"safe={driver.in_safe_state}"
-              + (f" latency p50={np.median(lat):.2f} ms" if lat.size else ""), file=sys.stderr, flush=True)
+        line.show(f"hand {cfg.controller.rig} [{driver.name}] t={time.monotonic() - t0:5.1f}s "
+                  f"commands={st.commands} rx={dict(inbox.received)} dropped={dict(inbox.dropped)} "
+                  f"safe={driver.in_safe_state}"
+                  + (f" latency p50={np.median(lat):.2f} ms" if lat.size else ""))
+    line.end()
 
 
 __all__ = ["DEFAULT_MODELS", "HandConfig", "RunResult", "run"]
