@@ -35,6 +35,7 @@ and no figures before the first sample).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import sys
 import threading
@@ -57,6 +58,8 @@ from protocol.zenoh_args import add_zenoh_args, open_session
 
 log = logging.getLogger("glh.infer")
 MAX_SAMPLE_BYTES = 4096  # an encoded GloveSample is ~550 bytes: anything above is dropped unread
+PER_RIG_QUEUE = 256  # samples of one rig's owner waiting to be read, at most (a rig sends 15 a second)
+PER_RIG_READ = 64  # read of one rig per tick, at most: a flooded rig cannot hold the others up
 
 
 @dataclass
@@ -73,7 +76,7 @@ class InferConfig:
     max_targets: int | None = None  # stop after this many targets in all (tests)
     status_every_s: float = 1.0
     max_skew_s: float = 5.0  # a sample's t_capture_ns further than this from this host's clock is dropped
-    owner_timeout_s: float = 1.0  # a rig's glove publisher silent this long: another may take the rig over
+    owner_timeout_s: float = 5.0  # a rig's glove publisher silent this long: another may take the rig over
 
     def __post_init__(self) -> None:
         if self.device != "auto" and self.device != "cpu" and not self.device.startswith("cuda"):
@@ -119,7 +122,7 @@ class WindowBank:
     of its neighbours: the lost sample costs its own target only); a longer gap restarts the window.
     """
 
-    def __init__(self, history: int, max_skew_s: float = 5.0, owner_timeout_s: float = 1.0,
+    def __init__(self, history: int, max_skew_s: float = 5.0, owner_timeout_s: float = 5.0,
                  clock_ns: Callable[[], int] = time.time_ns, clock: Callable[[], float] = time.monotonic,
                  holders: Callable[[str], frozenset[str] | None] | None = None):
         self.history = history
@@ -129,6 +132,7 @@ class WindowBank:
         self.owners = StreamOwner(owner_timeout_s, clock, holders)
         self.stats = BankStats()
         self.rejects: Counter[tuple[str, str, str]] = Counter()  # (reason, key, publisher or '?') -> count
+        self.accepted: Counter[str] = Counter()  # rig -> samples that went into its window
         self.warn = RateLimitedLog(log)
         self.lock = threading.Lock()
         self.ready = threading.Event()  # set when some rig has a pending window
@@ -209,6 +213,7 @@ class WindowBank:
                 w.t_capture_ns = s.t_capture_ns
                 w.seen_s = self.clock()
                 self.stats.samples += 1
+                self.accepted[s.rig] += 1
                 if len(w.samples) == self.history:
                     w.pending = True
                     self.ready.set()
@@ -305,16 +310,21 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
     log.info("infer: %s (%s) on %s/%s, window M=%d, horizon P=%d", model_id, model.cfg.model, predict.backend,
              predict.device, model.cfg.history, model.cfg.horizon)
 
-    # (key, payload, publisher) as received, decoded by the loop. `inq`: samples of a rig's owner; `cand`: of rigs
-    # without an owner yet (or whose owner fell silent), where floods of garbage land. Both bounded (~1 s of 200
-    # rigs): under overload inq's oldest go (an owner's lost sample is a seq gap), cand's newest (counted: shed). The
-    # loop reads inq first, so nobody else's traffic can push an owner's samples out or delay them.
-    inq: deque[tuple[str, bytes, str | None]] = deque(maxlen=16 * cfg.max_batch)
+    # (key, payload, publisher) as received, decoded by the loop. `queues`: one per owned rig, for its owner's
+    # samples; `cand`: of rigs without an owner yet (or whose owner fell silent), where floods of garbage land.
+    # All bounded: when one is full the newest sample goes, counted ('shed'; an owner's lost sample is a seq gap
+    # too). The loop reads every rig's queue each tick (at most PER_RIG_READ of one), then cand, so a flood on
+    # one rig, even on a rig of the flooder's own, can neither push another rig's samples out nor delay them.
+    queues: dict[str, deque[tuple[str, bytes, str | None]]] = {}
     cand: deque[tuple[str, bytes, str | None]] = deque()
     cand_max, cand_lock = 16 * cfg.max_batch, threading.Lock()
     wake = threading.Event()
     owner_of = bank.owners.owner
     in_cand: Counter[str] = Counter()  # rig -> its samples in cand: while any, the rig's next ones queue behind them
+
+    def shed(key: str, pub: str | None) -> None:
+        bank.stats.shed += 1
+        bank.count("shed", key, pub, "queue full")
 
     def on_sample(sample: zenoh.Sample) -> None:  # a Zenoh thread: hold the GIL as briefly as possible
         try:
@@ -325,12 +335,18 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
                 bank.stats.rejected += 1
                 bank.count("oversize", key, pub, f"{len(sample.payload)} bytes (a glove sample is < 1 kB)")
             elif rig in owner_of and owner_of[rig] == pub and not in_cand[rig]:  # (its earlier ones read first)
-                inq.append((key, sample.payload.to_bytes(), pub))
+                q = queues.get(rig)
+                if q is None:
+                    q = queues.setdefault(rig, deque())
+                if len(q) >= PER_RIG_QUEUE:
+                    shed(key, pub)
+                    return
+                q.append((key, sample.payload.to_bytes(), pub))
                 wake.set()
             elif bank.admit(rig, pub):
                 with cand_lock:
                     if len(cand) >= cand_max:  # full: the newest goes (the rigs' first samples are in already)
-                        bank.stats.shed += 1
+                        shed(key, pub)
                         return
                     in_cand[rig] += 1
                     cand.append((key, sample.payload.to_bytes(), pub))
@@ -359,16 +375,16 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
         try:
             while not stop.is_set():
                 wake.clear()
-                if not inq and not cand and not bank.ready.is_set():
+                if not cand and not bank.ready.is_set() and not any(queues.values()):
                     wake.wait(0.05)
                 # what arrived since the last forward is one batch; a second sample of a rig whose window is
                 # still pending waits for the next one, so every sample gets its target (no coalescing)
-                for _ in range(len(inq)):
-                    key, payload, pub = inq[0]
-                    if bank.is_pending(key.split("/", 2)[1]):
-                        break
-                    inq.popleft()
-                    ingest(key, payload, pub)
+                for rig, q in list(queues.items()):
+                    for _ in range(min(len(q), PER_RIG_READ)):
+                        if bank.is_pending(rig):
+                            break
+                        key, payload, pub = q.popleft()
+                        ingest(key, payload, pub)
                 for _ in range(min(len(cand), 4 * cfg.max_batch)):  # a garbage flood: bounded work per tick
                     key, payload, pub = cand[0]
                     if bank.is_pending(key.split("/", 2)[1]):
@@ -390,7 +406,8 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
                                 # targets share writes (~4 µs a put instead of ~70)
                                 publishers[tgt.rig] = session.declare_publisher(
                                     keys.target(tgt.rig), express=False,
-                                    congestion_control=zenoh.CongestionControl.BLOCK)
+                                    congestion_control=zenoh.CongestionControl.BLOCK,
+                                    priority=zenoh.Priority.REAL_TIME)  # a flood at DATA does not queue it
                                 tokens[tgt.rig] = session.liveliness().declare_token(keys.alive(tgt.rig, "infer"))
                                 log.info("infer: serving rig %s", tgt.rig)
                             publishers[tgt.rig].put(codec.encode(tgt, validate=False))  # built just now
@@ -403,6 +420,8 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
                 if now >= t_status:
                     bank.warn.flush()  # the counts of drops folded since the last line
                     for r in bank.expire(cfg.rig_timeout_s):
+                        if not queues.get(r, True):
+                            queues.pop(r, None)
                         if r in tokens:
                             tokens.pop(r).undeclare()
                             publishers.pop(r).undeclare()
@@ -424,7 +443,16 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
             for p in publishers.values():
                 p.undeclare()
     st.bank = bank.stats  # type: ignore[attr-defined]
+    st.rejects = dict(bank.rejects)  # type: ignore[attr-defined]
+    st.accepted = dict(bank.accepted)  # type: ignore[attr-defined]
     return st
+
+
+def counters(st: ServiceStats) -> dict:
+    """The final counters as plain JSON data (`glh infer --stats FILE`)."""
+    return {"targets": st.targets, "per_rig": st.per_rig, "samples_per_rig": st.accepted,  # type: ignore
+            "bank": dataclasses.asdict(st.bank),  # type: ignore
+            "rejects": [[r, k, who, n] for (r, k, who), n in sorted(st.rejects.items())]}  # type: ignore
 
 
 EXAMPLES = """examples:
@@ -448,10 +476,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-clock-skew", type=float, default=5.0, metavar="S",
                    help="drop samples whose t_capture_ns is more than S seconds from this host's clock "
                         "(default: 5; the glove hosts' clocks must agree within it: NTP)")
-    p.add_argument("--owner-timeout", type=float, default=1.0, metavar="S",
+    p.add_argument("--owner-timeout", type=float, default=5.0, metavar="S",
                    help="a rig's glove stream belongs to one publisher; another may take it over after S seconds "
-                        "of silence (default: 1)")
+                        "of silence (default: 5)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--stats", default=None, metavar="FILE",
+                   help="write the final counters as JSON at exit: targets per rig, samples, gaps, dropped by "
+                        "reason, and by reason, key and publisher")
     add_zenoh_args(p)
     p.add_argument("-v", "--verbose", action="store_true")
     return p
@@ -470,6 +501,11 @@ def main(argv: list[str] | None = None) -> int:
     except (GlhError, RuntimeError) as e:
         print(f"glh infer: {e}", file=sys.stderr)
         return 2
+    if args.stats:
+        import json
+
+        with open(args.stats, "w") as f:
+            json.dump(counters(st), f, indent=1)
     print(f"glh infer: published {st.targets} targets for {len(st.per_rig)} rig(s)", file=sys.stderr)
     return 0
 

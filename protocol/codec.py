@@ -179,7 +179,8 @@ def _decode(payload: bytes, key: str | None, expect: type[Message] | None) -> Me
     if cls is None:
         raise DecodeError(key, f"unknown schema {_short(schema)}")
     if type(version) is not int or version != cls.VERSION:
-        raise DecodeError(key, f"{schema} version {_short(version)} not supported (this build reads v{cls.VERSION})")
+        raise DecodeError(key, f"{schema} version {_short(version)} ({type(version).__name__}) not supported "
+                               f"(this build reads the integer {cls.VERSION})")
     if expect is not None and cls is not expect:
         raise DecodeError(key, f"expected {expect.SCHEMA}, got {schema}")
     if key is not None:

@@ -70,9 +70,11 @@ def run(cfg: GloveConfig, zargs: argparse.Namespace, stop: threading.Event | Non
         def publisher(key: str) -> zenoh.Publisher:
             if key not in publishers:
                 raw = "/glove/raw/" in key
+                # fused samples at real-time priority: Zenoh queues each priority apart on every link, so a flood
+                # at the default priority (anyone's) cannot hold them up in a router's queue to a slow subscriber
                 publishers[key] = session.declare_publisher(
                     key, congestion_control=zenoh.CongestionControl.DROP if raw else zenoh.CongestionControl.BLOCK,
-                    express=not raw)
+                    express=not raw, priority=zenoh.Priority.DATA if raw else zenoh.Priority.REAL_TIME)
             return publishers[key]
 
         log.info("glove %s: source %s at %.1f Hz on %s", cfg.rig, cfg.source, cfg.rate_hz, keys.glove_sample(cfg.rig))

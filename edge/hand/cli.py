@@ -49,6 +49,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "liveliness token (glh/<rig>/alive/infer); others are dropped and counted as unattributed. "
                         "On in deploy/roles/hand.toml; needs a router (client mode), not a peer-to-peer setup "
                         "(default: off)")
+    p.add_argument("--max-clock-skew", type=float, default=5.0, metavar="S",
+                   help="drop targets and samples whose t_capture_ns is more than S seconds from this host's clock "
+                        "(default: 5; the hosts' clocks must agree within it: NTP)")
+    p.add_argument("--stats", default=None, metavar="FILE",
+                   help="write the final counters as JSON at exit: commands, safe-state entries, received, dropped "
+                        "by reason, and by reason, key and publisher")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     p.add_argument("--max-commands", type=int, default=None, metavar="N", help="stop after N commands")
     d = p.add_argument_group("driver", "how to reach the hand")
@@ -73,7 +79,7 @@ def config_from_args(a: argparse.Namespace):
         profile=a.profile, driver=a.driver,
         controller=ControllerConfig(rig=a.rig, policy=a.policy, rate_hz=a.rate, watchdog_periods=a.watchdog_periods,
                                     accept_models=() if "*" in models else models, duration_s=a.duration,
-                                    require_source=a.require_source,
+                                    require_source=a.require_source, max_skew_s=a.max_clock_skew,
                                     max_commands=a.max_commands),
         driver_config=DriverConfig(port=a.port, baudrate=a.baud, hand_id=a.hand_id, can_interface=a.can_interface,
                                    can_channel=a.can_channel, timeout_s=a.timeout, retries=a.retries))
@@ -128,6 +134,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"glh hand: {e}", file=sys.stderr)
         return 2
     st = res.stats
+    if args.stats:
+        import json
+
+        with open(args.stats, "w") as f:
+            json.dump(res.counters(), f, indent=1)
     lat = np.array(st.latency_ms)
     print(f"glh hand: {st.commands} commands, {st.safe_entries} safe-state entries, dropped {res.dropped or 0}"
           + (f", latency p50 {np.median(lat):.2f} ms" if lat.size else "")

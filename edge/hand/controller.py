@@ -26,7 +26,9 @@ baseline) and the safety rules, which hold whatever the policy says:
 `control_loop()` runs the watchdog: when the newest target or glove sample is
 older than `watchdog_periods` control periods (≤ 2) the driver gets the safe
 state at once and a `watchdog` Event is emitted; it resumes only on data that
-arrived after that. An estop applies the safe state and latches. A target that reached the inbox before
+arrived after that. When the loop itself wakes late (the process was not
+scheduled for a while), the inputs that reached the process meanwhile get a
+quarter period to pass its callbacks before they are judged stale. An estop applies the safe state and latches. A target that reached the inbox before
 the glove sample it was computed from (Inbox.sample_behind) waits for that sample, a quarter period at most.
 """
 
@@ -60,6 +62,7 @@ POLICIES: tuple[str, ...] = get_args(Policy)
 #: models whose targets the controller accepts by default (inference model names; extend with --accept-model)
 DEFAULT_MODELS: tuple[str, ...] = ("tk-stgn", "t-gcn", "k-gcn", "tk-gcn", "act", "modified-act", "replay",
                                    "synthetic")
+OVERSLEEP_S = 0.005  # the control loop woke this much after its deadline: it was not scheduled, see control_loop
 STANDBY_READ_S = 0.005  # a standby source's targets are decoded at most this often (it sends one per period)
 _MODEL_ID_SUFFIX = re.compile(r"-[0-9a-f]{12}$")  # inference publishes '<model>-<12 hex of the weights>'
 
@@ -82,7 +85,7 @@ class ControllerConfig:
     failover_grace_s: float = 0.02  # a standby inference host's newer target wins when the followed one is this late
     require_source: bool = False  # accept only targets whose publisher holds an inference liveliness token
     max_skew_s: float = 5.0  # t_capture_ns further than this from the hand's clock: dropped ('clock skew')
-    owner_timeout_s: float = 1.0  # the followed glove publisher silent this long: another may take the rig over
+    owner_timeout_s: float = 5.0  # the followed glove publisher silent this long: another may take the rig over
     duration_s: float | None = None
     max_commands: int | None = None
 
@@ -506,7 +509,14 @@ def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Ca
                     deadlines.append(inbox.pending[2])
                 fresh = inbox.new_target if needs_target else inbox.new_sample
                 if not fresh and inbox.estop is None:
-                    inbox.cond.wait(max(0.0, min(deadlines) - now))
+                    t_wake = min(deadlines)
+                    inbox.cond.wait(max(0.0, t_wake - now))
+                    if mode == "active" and time.monotonic() - t_wake > OVERSLEEP_S and inbox.estop is None \
+                            and not (inbox.new_target if needs_target else inbox.new_sample):
+                        # this process woke late (it was not scheduled): inputs that arrived meanwhile may still be
+                        # on their way through its own callbacks; let them in (a quarter period at most) before
+                        # judging them stale
+                        inbox.cond.wait(0.25 * period)
                 now = time.monotonic()
                 inbox.poll(now, force=needs_target and now - inbox.t_target > stale_s)
                 if needs_target and inbox.new_target and inbox.sample_behind():

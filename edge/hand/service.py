@@ -52,6 +52,14 @@ class RunResult:
     dropped: dict[str, int]
     received: dict[str, int]
     driver: HandDriver
+    rejects: dict[tuple[str, str, str], int] = field(default_factory=dict)  # (reason, key, publisher) -> count
+    standby: dict[str, int] = field(default_factory=dict)  # target source not followed -> targets
+
+    def counters(self) -> dict:
+        """The final counters as plain JSON data (`glh hand --stats FILE`)."""
+        return {"commands": self.stats.commands, "safe_entries": self.stats.safe_entries, "error": self.stats.error,
+                "received": self.received, "dropped": self.dropped, "standby": self.standby,
+                "rejects": [[r, k, who, n] for (r, k, who), n in sorted(self.rejects.items())]}
 
 
 def run(cfg: HandConfig, zargs: argparse.Namespace, stop: threading.Event | None = None,
@@ -136,7 +144,8 @@ def run(cfg: HandConfig, zargs: argparse.Namespace, stop: threading.Event | None
             emit_safe(emit, ctl, driver, rig, profile.name, "shutdown")
             for p in pubs.values():
                 p.undeclare()
-    return RunResult(stats, dict(inbox.dropped), dict(inbox.received), driver)
+    return RunResult(stats, dict(inbox.dropped), dict(inbox.received), driver, dict(inbox.rejects),
+                     {str(k): v for k, v in inbox.standby.items()})
 
 
 def emit_safe(emit, ctl: HandController, driver: HandDriver, rig: str, profile: str, reason: str) -> None:

@@ -165,7 +165,7 @@ def test_wrong_shape_version_schema_and_fields():
     m = _raw_map(GloveSample.example())
     with pytest.raises(DecodeError, match="24 floats, expected 25"):
         _decode_map({**m, "angle_rad": np.zeros(24, "<f4").tobytes()})
-    with pytest.raises(DecodeError, match="version 2 not supported"):
+    with pytest.raises(DecodeError, match=r"version 2 \(int\) not supported"):
         _decode_map({**m, "v": 2})
     with pytest.raises(DecodeError, match="unknown schema"):
         _decode_map({**m, "schema": "glh.Nope"})
