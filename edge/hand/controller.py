@@ -140,6 +140,7 @@ class Inbox:
         self.dropped: Counter[str] = Counter()
         self.rejects: Counter[tuple[str, str, str]] = Counter()  # (reason, key, publisher or '?') -> count
         self.received: Counter[str] = Counter()
+        self.kept: Counter[tuple[str, str]] = Counter()  # (key, publisher or '?') -> messages kept (+ valid events)
         self.warn = RateLimitedLog(log)
         # the glove publisher followed (its Zenoh id; None: samples carry no publisher id), its last seq
         self.sample_source: str | None = None
@@ -205,7 +206,10 @@ class Inbox:
         if not self._sane_time(key, msg, source):
             return False
         if isinstance(msg, GloveSample):
-            return self._offer_sample(key, msg, source)
+            ok = self._offer_sample(key, msg, source)
+            if ok:
+                self.kept[(key, source or "?")] += 1
+            return ok
         if self.cfg.accept_models and msg.model not in self.cfg.accept_models \
                 and model_family(msg.model) not in self.cfg.accept_models:
             self._drop(key, f"unknown model: {msg.model!r} (accepted: {', '.join(self.cfg.accept_models)})", source)
@@ -233,6 +237,7 @@ class Inbox:
             self._drop(key, f"replayed: seq {msg.seq}, t_capture_ns not after the last target's", source)
             return False
         self.put(msg)
+        self.kept[(key, source or "?")] += 1
         return True
 
     def _unattributed(self, key: str, source: str | None) -> bool:

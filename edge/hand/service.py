@@ -53,13 +53,15 @@ class RunResult:
     received: dict[str, int]
     driver: HandDriver
     rejects: dict[tuple[str, str, str], int] = field(default_factory=dict)  # (reason, key, publisher) -> count
+    kept: dict[tuple[str, str], int] = field(default_factory=dict)  # (key, publisher) -> messages kept
     standby: dict[str, int] = field(default_factory=dict)  # target source not followed -> targets
 
     def counters(self) -> dict:
         """The final counters as plain JSON data (`glh hand --stats FILE`)."""
         return {"commands": self.stats.commands, "safe_entries": self.stats.safe_entries, "error": self.stats.error,
                 "received": self.received, "dropped": self.dropped, "standby": self.standby,
-                "rejects": [[r, k, who, n] for (r, k, who), n in sorted(self.rejects.items())]}
+                "rejects": [[r, k, who, n] for (r, k, who), n in sorted(self.rejects.items())],
+                "kept": [[k, who, n] for (k, who), n in sorted(self.kept.items())]}
 
 
 def run(cfg: HandConfig, zargs: argparse.Namespace, stop: threading.Event | None = None,
@@ -108,6 +110,7 @@ def run(cfg: HandConfig, zargs: argparse.Namespace, stop: threading.Event | None
                 inbox.rejects[("malformed event", str(s.key_expr), publisher_id(s) or "?")] += 1
                 inbox.warn("malformed event", f"{s.key_expr} (publisher {publisher_id(s) or '?'})", e.reason)
                 return
+            inbox.kept[(str(s.key_expr), publisher_id(s) or "?")] += 1
             if ev.kind == "phase" and ev.labels.get("takeover") == "true":
                 with inbox.cond:
                     inbox.resync = True
@@ -145,7 +148,7 @@ def run(cfg: HandConfig, zargs: argparse.Namespace, stop: threading.Event | None
             for p in pubs.values():
                 p.undeclare()
     return RunResult(stats, dict(inbox.dropped), dict(inbox.received), driver, dict(inbox.rejects),
-                     {str(k): v for k, v in inbox.standby.items()})
+                     dict(inbox.kept), {str(k): v for k, v in inbox.standby.items()})
 
 
 def emit_safe(emit, ctl: HandController, driver: HandDriver, rig: str, profile: str, reason: str) -> None:
