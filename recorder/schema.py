@@ -85,7 +85,8 @@ def _array_binary(name: str, m: dict[str, Any]) -> dict[str, Any]:
 
 def _array_numbers(name: str, m: dict[str, Any]) -> dict[str, Any]:
     shape: tuple[int | None, ...] = tuple(m["shape"])
-    node: dict[str, Any] = {"type": "number", **_range(m["lo"], m["hi"])}
+    # the bounds as float32, the values' own precision (float32(π) is a valid angle and a hair above π)
+    node: dict[str, Any] = {"type": "number", **_range(float(np.float32(m["lo"])), float(np.float32(m["hi"])))}
     for dim in reversed(shape):
         node = {"type": "array", "items": node, **({"minItems": dim, "maxItems": dim} if dim is not None else {})}
     unit = unit_of(name)
@@ -150,7 +151,8 @@ def to_json(msg: Message) -> dict[str, Any]:
     for f in message_fields(type(msg)):
         v = getattr(msg, f.name)
         if isinstance(v, np.ndarray):
-            v = v.astype(bool).tolist() if f.metadata["kind"] == "mask" else v.astype(np.float64).tolist()
+            # float32 values to 7 decimals: 0.025 rather than its float64 spelling 0.02500000037252903
+            v = v.astype(bool).tolist() if f.metadata["kind"] == "mask" else np.round(v.astype(np.float64), 7).tolist()
         elif isinstance(v, tuple):
             v = list(v)
         elif isinstance(v, dict):

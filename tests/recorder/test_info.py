@@ -104,3 +104,19 @@ def test_cli_through_glh_and_errors(tmp_path: Path) -> None:
                          timeout=60)
     assert bad.returncode == 1 and bad.stderr.count("\n") == 1 and "nope.mcap" in bad.stderr
     assert "Traceback" not in bad.stderr
+
+
+def test_damaged_chunk_is_listed(tmp_path: Path) -> None:
+    full = tmp_path / "full.mcap"
+    write(full, samples=300)
+    data = bytearray(full.read_bytes())
+    mid = len(data) // 2
+    data[mid:mid + 64] = bytes(64)  # a disk error inside one chunk
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    info = collect(bad)
+    assert info.damage and info.damage[0]["file"] == str(bad) and info.damage[0]["length"] > 0
+    lost = info.damage[0]["messages"]
+    n = {k.key: k.count for k in info.keys}["glh/demo/glove/sample"]
+    assert lost and n == 300 - lost  # everything else is read
+    assert "skipped" in render(info) and f"{lost} messages lost" in render(info)

@@ -96,3 +96,14 @@ def test_units_in_the_numbers_schema() -> None:
     assert props["force_n"]["x-glh-unit"] == "N" and "unit N" in props["force_n"]["description"]
     assert props["t_capture_ns"]["x-glh-unit"] == "ns"
     assert unit_of("skeleton_id") is None
+
+
+def test_edge_values_stay_valid_in_json() -> None:
+    """float32 bounds (π as float32 is a hair above π) and the 7-decimal JSON rendering stay inside the schema."""
+    s = GloveSample.example()
+    s.angle_rad = np.full(NUM_NODES, np.pi, np.float32)
+    s.angle_rad[0] = -np.float32(np.pi)
+    s.force_n = np.full(NUM_NODES, 30.0, np.float32)
+    doc = to_json(s)
+    Draft202012Validator(json_schema("glh.GloveSample", "numbers")).validate(doc)
+    assert doc["bone_length_m"][0] == 0.03  # not 0.029999999329447746
