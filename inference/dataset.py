@@ -44,10 +44,11 @@ DELTA_STD_FLOOR = np.array([0.002, 0.02], np.float32)  # Δθ rad, Δh N
 class Episode:
     """One demonstration: T samples of the 25-node glove state."""
 
+    # None may be passed for the three below; __post_init__ replaces it, so they are always arrays after it
     glove: np.ndarray  # (T, 25, 4) float32 [r, θ, θ̇, h]
-    pad_valid: np.ndarray | None = None  # (T, 25) bool; None = all valid
-    kinematics_valid: np.ndarray | None = None  # (T,) bool; None = all valid
-    t_ns: np.ndarray | None = None  # (T,) int64 capture times
+    pad_valid: np.ndarray = None  # type: ignore[assignment]  # (T, 25) bool; None = all valid
+    kinematics_valid: np.ndarray = None  # type: ignore[assignment]  # (T,) bool; None = all valid
+    t_ns: np.ndarray = None  # type: ignore[assignment]  # (T,) int64 capture times; None = 15 Hz from 0
     labels: dict[str, str] = field(default_factory=dict)
     steady_marks: list[tuple[int, bool]] = field(default_factory=list)  # (t_ns, steady) overrides
     key: str = ""  # "<file>#<index>": identity for splits and provenance
@@ -246,18 +247,19 @@ def load_recordings(paths: Sequence[str | Path], from_phase: str | None = None) 
             t_from = phase_start_ns(getattr(a, "events", ()), from_phase)
             if t_from is None:
                 continue
-        e = (Episode(
+        ep = (Episode(
             glove=a.glove, pad_valid=a.pad_valid, kinematics_valid=a.kinematics_valid, t_ns=a.t_capture_ns,
             labels=dict(getattr(a, "labels", None) or getattr(info, "labels", None) or {}),
             steady_marks=_steady_marks(getattr(a, "events", ())),
             key=f"{Path(str(paths[0])).name}:{info.rig}#{info.number}@{info.t_start_ns}"))
-        out.append(e if t_from is None else crop_episode(e, t_from))
+        out.append(ep if t_from is None else crop_episode(ep, t_from))
     return out
 
 
 def save_npz(episodes: Sequence[Episode], path: str | Path) -> Path:
     """Write episodes to one .npz archive (read back by load_episodes)."""
-    arrays: dict[str, np.ndarray] = {"n_episodes": np.array(len(episodes))}
+    # name -> array; Any because numpy's stub could match a key of **arrays to savez's allow_pickle flag
+    arrays: dict[str, Any] = {"n_episodes": np.array(len(episodes))}
     for i, e in enumerate(episodes):
         arrays[f"e{i}_glove"], arrays[f"e{i}_pad_valid"] = e.glove, e.pad_valid
         arrays[f"e{i}_kinematics_valid"], arrays[f"e{i}_t_ns"] = e.kinematics_valid, e.t_ns

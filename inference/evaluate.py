@@ -38,7 +38,8 @@ PredictFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 def predict_windows(predict: PredictFn, w: Windows, batch: int = 1024) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run predict over all windows in chunks: θ̂ (W, P, 25), ĥ (W, P, 25), b̂ logits (W, 25)."""
     outs = [predict(w.x[i:i + batch]) for i in range(0, len(w), batch)]
-    return tuple(np.concatenate([o[k] for o in outs]) for k in range(3))  # type: ignore[return-value]
+    theta, force, steady = (np.concatenate([o[k] for o in outs]) for k in range(3))
+    return theta, force, steady
 
 
 def repeat_last(x: np.ndarray, horizon: int, steady_logit: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -81,7 +81,9 @@ def export_onnx(model: GraspModel) -> bytes:
     buf = io.BytesIO()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the exporter's notes on LSTM batch sizes and deprecation
-        torch.onnx.export(model, (example,), buf, dynamo=False, opset_version=17, input_names=["x"],
+        # f=buf: torch documents a file-like object there, its annotation names paths only
+        torch.onnx.export(model, (example,), buf,  # type: ignore[arg-type]
+                          dynamo=False, opset_version=17, input_names=["x"],
                           output_names=["theta", "force", "steady_logit"],
                           dynamic_axes={n: {0: "batch"} for n in ("x", "theta", "force", "steady_logit")})
     return buf.getvalue()

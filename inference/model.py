@@ -112,6 +112,8 @@ class TKSTGNConfig:
 class GraphConv(nn.Module):
     """One graph layer H(X, S) = Σ_{k<K} S^k X W_k (+ bias), W_k shared by all nodes."""
 
+    powers: torch.Tensor  # buffers, declared for the type checker (register_buffer sets them)
+
     def __init__(self, powers: torch.Tensor, f_in: int, f_out: int):
         super().__init__()
         self.register_buffer("powers", powers, persistent=False)  # (K, N, N) S^0..S^(K-1)
@@ -146,6 +148,12 @@ def mlp(d_in: int, d_hidden: int, d_out: int, dropout: float) -> nn.Sequential:
 
 class GraspModel(nn.Module):
     """Shared by every model: input normalisation and the residual output heads."""
+
+    feature_index: torch.Tensor  # buffers, declared for the type checker (register_buffer sets them)
+    x_mean: torch.Tensor
+    x_std: torch.Tensor
+    dtheta_std: torch.Tensor
+    dforce_std: torch.Tensor
 
     def __init__(self, cfg: TKSTGNConfig):
         super().__init__()

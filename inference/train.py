@@ -99,7 +99,7 @@ def loss_fn(model: GraspModel, out: tuple[torch.Tensor, ...], batch: dict[str, t
             weights: torch.Tensor, steady_weight: float, force_weight: float = 1.0,
             force_loss: str = "mse") -> torch.Tensor:
     theta, force, steady = out  # (B, P, N), (B, P, N), (B, N)
-    base = model.module if hasattr(model, "module") else model
+    base: GraspModel = getattr(model, "module", model)  # the model inside DistributedDataParallel
     et = (theta - batch["theta"]) / base.dtheta_std  # (B, P, N) in residual-std units
     ef = (force - batch["force"]) / base.dforce_std * batch["force_valid"]  # (B, P, N), invalid pads 0
     fterm = ef.abs() if force_loss == "l1" else ef ** 2  # (B, P, N): l1 -> the median force, exact 0 off contact
@@ -128,7 +128,7 @@ def perturb_inputs(x: torch.Tensor, strength: float, g: torch.Generator) -> torc
     if strength <= 0:
         return x
     b, _, n, _ = x.shape
-    dev = dict(generator=g, device=x.device)  # g lives on x's device: no host round trip per batch
+    dev: dict[str, Any] = dict(generator=g, device=x.device)  # g lives on x's device: no host round trip per batch
     y = x.clone()
     theta = x[..., 1]  # (B, M, N)
     lo, hi = AUG_SLOW
@@ -194,9 +194,10 @@ def train(episodes: Sequence[Episode], model_cfg: TKSTGNConfig, cfg: TrainConfig
     val_t = _tensors(w_val, device)
     baseline = baseline_metrics(w_val, model_cfg.horizon)
 
-    def predict(x: np.ndarray) -> tuple[np.ndarray, ...]:
+    def predict(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         with torch.no_grad():
-            return tuple(t.cpu().numpy() for t in model(torch.from_numpy(x).to(device)))
+            theta, force, steady = (t.cpu().numpy() for t in model(torch.from_numpy(x).to(device)))
+            return theta, force, steady
 
     history: list[dict[str, float]] = []
     best = (float("inf"), -1, copy.deepcopy(model.state_dict()))

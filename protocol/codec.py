@@ -53,15 +53,18 @@ def schema_for_key(key_expr: str) -> type[Message] | None:
     return KEY_SCHEMAS.get(f"{k.kind}/{k.name}" if k.kind == "glove/raw" else k.kind)
 
 
-@cache
-def _fields(cls: type[Message]) -> tuple[dataclasses.Field, ...]:
-    return message_fields(cls)
+# per-class tables in plain dicts (functools.cache would do, but Message instances are unhashable, so a type
+# checker will not take the class itself as a cache key)
+_LAYOUT: dict[type[Message], tuple[tuple[str, str], ...]] = {}
+_NAMES: dict[type[Message], frozenset[str]] = {}
 
 
-@cache
 def _layout(cls: type[Message]) -> tuple[tuple[str, str], ...]:
     """(field name, kind) of every field, in declaration order: the encoder's plan."""
-    return tuple((f.name, f.metadata["kind"]) for f in message_fields(cls))
+    out = _LAYOUT.get(cls)
+    if out is None:
+        out = _LAYOUT[cls] = tuple((f.name, f.metadata["kind"]) for f in message_fields(cls))
+    return out
 
 
 def _mask_to_int(mask: np.ndarray) -> int:
@@ -142,9 +145,11 @@ def _key_info(key: str) -> tuple[type[Message] | None, str]:
     return schema_for_key(key), keys.parse(key).rig
 
 
-@cache
 def _names(cls: type[Message]) -> frozenset[str]:
-    return frozenset(f.name for f in message_fields(cls))
+    out = _NAMES.get(cls)
+    if out is None:
+        out = _NAMES[cls] = frozenset(f.name for f in message_fields(cls))
+    return out
 
 
 def decode(payload: bytes | bytearray | memoryview, key: str | None = None, expect: type[M] | None = None) -> M:
@@ -192,7 +197,7 @@ def _decode(payload: bytes, key: str | None, expect: type[Message] | None) -> Me
             raise DecodeError(key, f"{schema} does not belong on this key (expected {want.SCHEMA})")
         if obj.get("rig") != rig:
             raise DecodeError(key, f"message rig {_short(obj.get('rig'))} differs from the key's rig {rig!r}")
-    fields = _fields(cls)
+    fields = message_fields(cls)
     names = _names(cls)
     unknown = sorted(str(k) for k in obj if k not in names)
     if unknown:

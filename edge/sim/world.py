@@ -76,8 +76,8 @@ class SimWorld:
     def __init__(self, skeleton: str | Skeleton, object_name: str, profile: str | Actuation = "human"):
         self.skeleton = load_skeleton(skeleton) if isinstance(skeleton, str) else skeleton
         self.actuation = actuation(profile) if isinstance(profile, str) else profile
-        self.obj = catalogue.OBJECTS.get(object_name)  # build_mjcf raises for an unknown name
-        self.xml = build_mjcf(self.skeleton, object_name, self.actuation)
+        self.xml = build_mjcf(self.skeleton, object_name, self.actuation)  # raises for an unknown object
+        self.obj = catalogue.OBJECTS[object_name]
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         m = self.model

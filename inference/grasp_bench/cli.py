@@ -201,8 +201,8 @@ def main(argv: list[str] | None = None) -> int:
     figures = R.write(out, plan.name, rows, attempts, command, notes, wall, plan.fig_objects)
     print(f"glh bench grasp — {plan.name}: {len(plan.objects)} objects × {plan.attempts} attempts, seed {args.seed}")
     print(R.text_table(rows))
-    for n in notes:
-        print(f"  note: {n}")
+    for note in notes:
+        print(f"  note: {note}")
     print(f"report: {out}/report.md  ({wall:.0f} s)")
     if args.json:
         Path(args.json).write_text(json.dumps(figures, indent=1, sort_keys=True))

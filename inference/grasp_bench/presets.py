@@ -18,8 +18,12 @@ from __future__ import annotations
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 from protocol import objects as catalogue
+
+if TYPE_CHECKING:
+    from inference.model import ModelName
 
 SEEN: tuple[str, ...] = ("bottleS", "nailong", "pitaya", "carambola", "football")
 ALL: tuple[str, ...] = tuple(catalogue.OBJECTS)
@@ -166,7 +170,7 @@ def ensure_checkpoint(model: str, cache: Path, objects: tuple[str, ...], ts: Tra
     from inference.train import TrainConfig, train
 
     d = ensure_demos(cache, objects, ts, jobs, progress)
-    mcfg = TKSTGNConfig(model=model)
+    mcfg = TKSTGNConfig(model=cast("ModelName", model))  # a cell's approach name; the config checks it
     eps = load_episodes([d], min_len=mcfg.history + mcfg.horizon, from_phase=ts.from_phase or None)
     held = [e for e in eps if str(e.labels.get("success", "true")).lower() == "true"]
     eps = held if len(held) >= 2 else eps  # learn from the held demonstrations (all, if too few held)

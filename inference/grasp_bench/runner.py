@@ -29,10 +29,14 @@ from collections import defaultdict, deque
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from protocol import objects as catalogue
+
+if TYPE_CHECKING:
+    from inference.fast import Backend
 
 APPROACHES: tuple[str, ...] = ("human", "tk-stgn", "tk-gcn", "t-gcn", "k-gcn", "act", "admittance")
 LEARNED: tuple[str, ...] = ("tk-stgn", "tk-gcn", "t-gcn", "k-gcn", "act")
@@ -71,7 +75,7 @@ class AttemptSpec:
     checkpoint: str = ""  # learned approaches
     cell: str = ""  # which table cell (recording) the attempt belongs to
     number: int = 0  # episode number inside the recording
-    backend: str = "torch"
+    backend: Backend = "torch"
 
     @property
     def episode_seed(self) -> int:
@@ -107,7 +111,7 @@ def _labels(spec: AttemptSpec) -> dict[str, str]:
 _PREDICTORS: dict[tuple[str, str], tuple[object, str, int]] = {}
 
 
-def predictor(path: str, backend: str = "torch"):
+def predictor(path: str, backend: Backend = "torch"):
     """(predictor, model_id, history) for a checkpoint, loaded once per process."""
     key = (path, backend)
     if key not in _PREDICTORS:
@@ -234,7 +238,7 @@ def _run_robot(spec: AttemptSpec) -> AttemptResult:
                 window.append(model_input(x, sample.pad_valid))
                 if t >= POLICY_FROM_S and len(window) == history:
                     target = None
-                    if learned:
+                    if pred is not None:  # a learned approach
                         th, f, b = pred(np.stack(window)[None])
                         prob = float(np.mean(1.0 / (1.0 + np.exp(-b[0].astype(np.float64)))))
                         target = Target(spec.rig, 0, sample.t_capture_ns, 0, model_id,
