@@ -28,8 +28,10 @@ older than `watchdog_periods` control periods (≤ 2) the driver gets the safe
 state at once and a `watchdog` Event is emitted; it resumes only on data that
 arrived after that. When the loop itself wakes late (the process was not
 scheduled for a while), the inputs that reached the process meanwhile get a
-quarter period to pass its callbacks before they are judged stale. An estop applies the safe state and latches. A target that reached the inbox before
-the glove sample it was computed from (Inbox.sample_behind) waits for that sample, a quarter period at most.
+quarter period to pass its callbacks before they are judged stale. An estop
+applies the safe state and latches. A target that reached the inbox before
+the glove sample it was computed from (Inbox.sample_behind) waits for that
+sample, a quarter period at most.
 """
 
 from __future__ import annotations
