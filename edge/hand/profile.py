@@ -7,7 +7,8 @@ A profile names its C actuators in command order: each with its range
 (`lo`..`hi`, raw driver units), its `open` and `closed` positions (the
 closing direction is sign(closed - open)), `units`, `driver_index` (the
 actuator's slot in the driver's own order: Inspire register slot 0-5, Ruiyan
-motor id 1-6, Ti5 batch slot 0-5, sim joint 0-18), the finger it moves, its
+motor id 1-127, Ti5 batch slot 0-5, sim joint 0-18, checked against the
+profile's `driver`), the finger it moves, its
 safety limits (`force_ceiling_n` never commanded above, `force_max_n` the
 actuator's rating, `max_step` the largest set-point change per control
 period) and its row of the sparse mapping matrices by node name:
@@ -29,7 +30,8 @@ period) and its row of the sparse mapping matrices by node name:
 
 Γθ entries are set-point units per radian, Γh entries set-point units per
 newton; both must push toward `closed` when flexion or force should grow, so
-their sign must match the closing direction (checked on load). Top-level
+their sign must match the closing direction, and each is finite and at most
+100 strokes (hi - lo) per radian or newton (checked on load). Top-level
 fields: name, description, kind ("underactuated" | "full"), side, driver (the
 default driver), safe_state ("hold" | "open"), blocked_fingers, an optional
 `extends = "other-profile"` (inherit everything, override the top-level
@@ -62,6 +64,18 @@ KINDS: tuple[str, ...] = get_args(Kind)
 SAFE_STATES: tuple[str, ...] = get_args(SafeState)
 FINGER_NAMES: tuple[str, ...] = tuple(FINGERS)  # thumb index middle ring pinky palm
 MAX_ACTUATORS = NUM_NODES  # the action space never exceeds the human hand's
+#: the driver_index range of each driver (its own slot / id space; checked against the profile's `driver`)
+DRIVER_INDEX: dict[str, tuple[int, int]] = {
+    "inspire": (0, 5),  # register slots: 0 pinky .. 5 thumb rotation
+    "ti5": (0, 5),  # batch-frame slots
+    "ruiyan": (1, 127),  # CAN motor ids
+    "sim": (0, 18),  # joints in protocol.topology node order (the wrist is not actuated)
+    "ideal": (0, MAX_ACTUATORS - 1),
+}
+#: |Γ| at most this many full strokes (hi - lo) per radian (Γθ) or per newton (Γh): a larger gain moves an
+#: actuator across its whole range for a hundredth of a radian, no hand is tuned like that (a typo, a hostile file)
+GAIN_STROKES_MAX = 100.0
+TEXT_MAX = 256
 
 
 @dataclass(frozen=True)
@@ -256,6 +270,12 @@ class _Reader:
             raise self.fail(table, key, f"{v} outside [{lo}, {hi}]")
         return v
 
+    def text(self, data: dict, table: str, key: str, default: Any = ..., empty: bool = False) -> str:
+        v = self.get(data, table, key, str, default)
+        if isinstance(v, str) and (len(v) > TEXT_MAX or (not empty and not v.strip())):
+            raise self.fail(table, key, f"{'empty' if not v.strip() else f'longer than {TEXT_MAX} characters'}")
+        return v
+
     def choice(self, data: dict, table: str, key: str, choices: tuple[str, ...], default: Any = ...) -> str:
         v = self.get(data, table, key, str, default)
         if v not in choices:
@@ -299,12 +319,12 @@ def load_profile(name_or_path: str | Path, _seen: tuple[Path, ...] = ()) -> Hand
     def top(key: str, kind: type | tuple[type, ...], default: Any = ...) -> Any:
         return r.get(data, "", key, kind, getattr(base, key) if base is not None and default is ... else default)
 
-    name = top("name", str)
+    name = r.text(data, "", "name", base.name if base is not None else ...)
     kind = r.choice(data, "", "kind", KINDS, base.kind if base else ...)
     side = r.choice(data, "", "side", SIDES, base.side if base else ...)
     safe_state = r.choice(data, "", "safe_state", SAFE_STATES, base.safe_state if base else "open")
-    driver = top("driver", str, base.driver if base else "sim")
-    description = top("description", str, base.description if base else "")
+    driver = r.text(data, "", "driver", base.driver if base else "sim")
+    description = r.text(data, "", "description", base.description if base else "", empty=True)
     blocked = tuple(top("blocked_fingers", list, list(base.blocked_fingers) if base else []))
     for f in blocked:
         if f not in FINGER_NAMES or f == "palm":
@@ -314,9 +334,15 @@ def load_profile(name_or_path: str | Path, _seen: tuple[Path, ...] = ()) -> Hand
         actuators, gt, gh = base.actuators, base.gamma_theta.copy(), base.gamma_h.copy()
         if base.blocked_fingers:  # rows/columns a parent zeroed stay zero: re-read the parent's file
             pdata, plines = _read_toml(Path(base.source))
-            actuators, gt, gh = _actuators(pdata, _Reader(Path(base.source), plines))
+            actuators, gt, gh = _actuators(pdata, _Reader(Path(base.source), plines), driver)
     else:
-        actuators, gt, gh = _actuators(data, r)
+        actuators, gt, gh = _actuators(data, r, driver)
+    if driver not in (base.driver if base is not None else None,) and "actuator" not in data:
+        lo_i, hi_i = DRIVER_INDEX.get(driver, (0, 2**31 - 1))  # inherited actuators, another driver: its slots
+        for i, a in enumerate(actuators):
+            if not lo_i <= a.driver_index <= hi_i:
+                raise r.fail("", "driver", f"{driver!r} has slots {lo_i}..{hi_i}; inherited actuator[{i}] "
+                                           f"{a.name} has driver_index {a.driver_index}")
     admittance = _admittance(data, r, base.admittance if base else Admittance())
     steady = _steady(data, r, base.steady if base else None)
 
@@ -336,7 +362,7 @@ def load_profile(name_or_path: str | Path, _seen: tuple[Path, ...] = ()) -> Hand
                        admittance=admittance, steady=steady, source=str(path))
 
 
-def _actuators(data: dict, r: _Reader) -> tuple[tuple[Actuator, ...], np.ndarray, np.ndarray]:
+def _actuators(data: dict, r: _Reader, driver: str) -> tuple[tuple[Actuator, ...], np.ndarray, np.ndarray]:
     rows = r.get(data, "", "actuator", list)
     if not 1 <= len(rows) <= MAX_ACTUATORS:
         raise r.fail("", "actuator", f"{len(rows)} actuators; a hand has 1..{MAX_ACTUATORS}")
@@ -351,12 +377,15 @@ def _actuators(data: dict, r: _Reader) -> tuple[tuple[Actuator, ...], np.ndarray
             raise r.fail("", "actuator", "each [[actuator]] must be a table")
         for k in sorted(set(row) - _ACT_KEYS):
             raise r.fail(t, k, f"unknown field; known: {', '.join(sorted(_ACT_KEYS))}")
-        name = r.get(row, t, "name", str)
+        name = r.text(row, t, "name")
         if name in seen_names:
             raise r.fail(t, "name", f"duplicate actuator name {name!r}")
         idx = r.get(row, t, "driver_index", int)
-        if idx in seen_idx or idx < 0:
-            raise r.fail(t, "driver_index", f"{idx} is negative or used twice")
+        lo_i, hi_i = DRIVER_INDEX.get(driver, (0, 2**31 - 1))
+        if not lo_i <= idx <= hi_i:
+            raise r.fail(t, "driver_index", f"{idx} outside {lo_i}..{hi_i}, the slots of driver {driver!r}")
+        if idx in seen_idx:
+            raise r.fail(t, "driver_index", f"{idx} is used twice")
         seen_names.add(name)
         seen_idx.add(idx)
         lo = r.number(row, t, "lo", lo=-ACTUATOR_POSITION_MAX, hi=ACTUATOR_POSITION_MAX)
@@ -369,7 +398,7 @@ def _actuators(data: dict, r: _Reader) -> tuple[tuple[Actuator, ...], np.ndarray
             raise r.fail(t, "closed", "open and closed positions are the same")
         fmax = r.number(row, t, "force_max_n", lo=0.0, hi=ACTUATOR_FORCE_MAX_N)
         ceiling = r.number(row, t, "force_ceiling_n", lo=0.0, hi=fmax)
-        a = Actuator(name=name, lo=lo, hi=hi, units=r.get(row, t, "units", str), driver_index=idx,
+        a = Actuator(name=name, lo=lo, hi=hi, units=r.text(row, t, "units"), driver_index=idx,
                      finger=r.choice(row, t, "finger", FINGER_NAMES), open=opn, closed=closed,
                      force_ceiling_n=ceiling, force_max_n=fmax,
                      max_step=r.number(row, t, "max_step", lo=0.0, hi=hi - lo))
@@ -381,7 +410,11 @@ def _actuators(data: dict, r: _Reader) -> tuple[tuple[Actuator, ...], np.ndarray
                 if node not in NODE_INDEX:
                     raise r.fail(t, key, f"unknown node {node!r}; nodes: {', '.join(NODE_NAMES)}")
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-                    raise r.fail(t, key, f"{node}: expected a number, got {v!r}")
+                    raise r.fail(t, key, f"{node}: expected a finite number, got {v!r}")
+                bound = GAIN_STROKES_MAX * (hi - lo)
+                if abs(v) > bound:
+                    raise r.fail(t, key, f"{node} = {v:g}: |gain| above {bound:g} ({GAIN_STROKES_MAX:g} strokes "
+                                         f"of {hi - lo:g} per {'radian' if key == 'gamma_theta' else 'newton'})")
                 if v != 0 and np.sign(v) != a.direction:
                     raise r.fail(t, key, f"{node} = {v}: sign opposes the closing direction "
                                          f"(open {opn} -> closed {closed}); more flexion/force must close")

@@ -78,6 +78,12 @@ gamma_theta = { Index1 = 10 }
     ("Index1 = 10", "Index1 = -10", ":15: actuator[0].gamma_theta: Index1 = -10: sign opposes"),
     ('side = "right"', 'side = "up"', ":3: side"),
     ("max_step = 5", 'max_step = "5"', ":14: actuator[0].max_step: expected int or float"),
+    ("driver_index = 0", "driver_index = 19", ":8: actuator[0].driver_index: 19 outside 0..18, the slots of driver"),
+    ("Index1 = 10", "Index1 = 1e308", ":15: actuator[0].gamma_theta: Index1 = 1e+308: |gain| above 10000"),
+    ("Index1 = 10", "Index1 = -1e308", ":15: actuator[0].gamma_theta: Index1 = -1e+308"),
+    ("Index1 = 10", "Index1 = nan", ":15: actuator[0].gamma_theta: Index1: expected a finite number"),
+    ('units = "u"', 'units = ""', ":11: actuator[0].units: empty"),
+    ('name = "t"', 'name = "' + "n" * 300 + '"', ":1: name: longer than 256 characters"),
     ('units = "u"', 'units = "u"\ncolour = 1', ":12: actuator[0].colour: unknown field"),
 ])
 def test_errors_name_file_line_and_field(tmp_path, old, new, where):
@@ -86,6 +92,20 @@ def test_errors_name_file_line_and_field(tmp_path, old, new, where):
     with pytest.raises(ConfigError) as e:
         load_profile(f)
     assert str(f) + where in str(e.value)
+
+
+def test_driver_index_is_checked_against_the_profiles_driver(tmp_path):
+    """driver_index = 7 on an Inspire (slots 0-5) used to pass `glh hand check` and fail only at run time."""
+    f = tmp_path / "bad.toml"
+    f.write_text(GOOD.replace('side = "right"', 'side = "right"\ndriver = "inspire"').replace(
+        "driver_index = 0", "driver_index = 7"))
+    with pytest.raises(ConfigError, match=r"bad.toml:9: actuator\[0\].driver_index: 7 outside 0..5, the slots of "
+                                          r"driver 'inspire'"):
+        load_profile(f)
+    child = tmp_path / "child.toml"  # inherited actuators are checked against the child's driver too
+    child.write_text('extends = "sim"\nname = "c"\ndriver = "inspire"\n')
+    with pytest.raises(ConfigError, match="has slots 0..5; inherited actuator"):
+        load_profile(child)
 
 
 def test_good_minimal_profile(tmp_path):
