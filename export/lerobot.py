@@ -401,7 +401,7 @@ def import_lerobot(src: str | Path, out: str | Path, rig: str = "lerobot", side:
             rows = rows[np.argsort(np.asarray(cols["frame_index"], np.int64)[rows])]
             labels = dict(ep_meta.get(e, {}))
             labels.setdefault("task", tasks.get(e, ""))
-            ev_labels = {k: v for k, v in labels.items() if k in ("object", "grasp_mode", "demonstrator", "task")}
+            ev_labels = {k: v for k, v in labels.items() if k not in ("rig", "number", "success", "t_start_ns")}
             start_ns = t_base
             w.write(f"glh/{rig}/event", codec.encode(Event(rig, seq["event"], start_ns, "start", int(e), ev_labels)),
                     start_ns)
