@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from inference.dataset import Episode, Windows, load_episodes, make_windows
-from protocol.errors import GlhError
+from protocol.errors import ConfigError, GlhError
 from protocol.paths import output_file
 from protocol.topology import NODE_NAMES
 
@@ -145,8 +145,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    torch.set_num_threads(args.threads)
     try:
+        if args.threads < 1:
+            raise ConfigError(f"--threads {args.threads}: use 1 or more")
+        torch.set_num_threads(args.threads)
         if args.json:
             output_file(args.json, "--json")
         rows = evaluate(args.checkpoint, args.data, args.split, from_phase=args.from_phase)

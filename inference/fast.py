@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import io
 import logging
+import re
 import warnings
 from typing import Literal
 
@@ -27,6 +28,7 @@ import numpy as np
 import torch
 
 from inference.model import GraspModel
+from protocol.errors import ConfigError
 
 log = logging.getLogger("glh.infer")
 Backend = Literal["auto", "torch", "onnx"]
@@ -37,8 +39,10 @@ def resolve_device(device: str) -> torch.device:
     """'auto' -> cuda when present, else cpu; 'cuda' without CUDA is an error."""
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if not re.fullmatch(r"cpu|cuda(:\d+)?", device):
+        raise ConfigError(f"--device {device!r}: use auto, cpu or cuda[:i]")
     if device.startswith("cuda") and not torch.cuda.is_available():
-        raise RuntimeError("--device cuda: this torch build sees no CUDA device (use --device auto or cpu)")
+        raise RuntimeError(f"--device {device}: this torch build sees no CUDA device (use --device auto or cpu)")
     return torch.device(device)
 
 

@@ -71,6 +71,8 @@ CASES = [
          "{tmp}/ttyNONE", "--port", absent=("--tactile-port",)),
     case("train-data-missing", "train --data {tmp}/none --out {tmp}/x.pt", "{tmp}/none"),
     case("train-data-not-mcap", "train --data {file} --out {tmp}/x.pt", "{file}", "MCAP"),
+    case("train-device-unknown", "train --data {demos} --epochs 1 --out {tmp}/x.pt --device gpu", "--device", "'gpu'"),
+    case("eval-threads-zero", f"eval --data {{demos}} --checkpoint {SHIPPED} --threads 0", "--threads"),
     case("bench-grasp-unknown-hand", "bench grasp --approach admittance --objects bottleS --hand nohand",
          "'nohand'"),
     case("sim-scene-unknown-object", "sim scene --object noobject", "'noobject'"),
