@@ -18,7 +18,7 @@ from protocol.paths import output_file
 BENCHES: dict[str, tuple[str, str]] = {
     "recorder": ("recorder.bench:main", "sustained zero-loss recording rate over Zenoh vs the bare mcap writer"),
     "soak": ("deploy.soak:main", "≥ 1 M messages through a router to every service: RSS over time per process"),
-    "flood": ("recorder.flood:main", "garbage flood against glh record: RSS ceiling, legit loss, SIGTERM exit time"),
+    "flood": ("deploy.flood:main", "garbage flood against glh record: RSS ceiling, legit loss, SIGTERM exit time"),
     "inference": ("inference.bench:main", "P-Time at batch 1 and batched throughput, tk-stgn vs act"),
     "pipeline": ("deploy.bench_pipeline:main", "glove -> target -> command over Zenoh vs a bare ping-pong"),
     "view": ("viewer.bench:main", "converting a 10-minute session to Rerun vs reading the raw MCAP"),

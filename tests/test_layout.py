@@ -31,11 +31,7 @@ FLOORS: tuple[tuple[str, ...], ...] = (
 FLOOR = {unit: i for i, units in enumerate(FLOORS) for unit in units}
 
 #: (from module, to module) -> why this upward import is tolerated for now; any other one fails
-KNOWN_UPWARD = {
-    ("recorder.flood", "deploy.procs"):
-        "`glh bench flood` starts a real `glh record` child with deploy.procs' GLH and free_port "
-        "(new this session; left to the recorder's owner)",
-}
+KNOWN_UPWARD: dict[tuple[str, str], str] = {}
 #: (from module, to module) -> why the upward late-bound reference is right
 KNOWN_LATE_UPWARD = {
     ("edge.hand.driver", "edge.sim.driver"):

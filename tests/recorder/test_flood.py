@@ -1,11 +1,11 @@
-"""A garbage flood against a real `glh record` over Zenoh on loopback (recorder.flood, shortened): bounded memory,
+"""A garbage flood against a real `glh record` over Zenoh on loopback (deploy.flood, shortened): bounded memory,
 reliable legit traffic lossless, counters that add up, SIGTERM exit within 2 s with the files finalised."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from recorder.flood import run
+from deploy.flood import run
 
 QUEUE_MB = 16.0
 

@@ -129,7 +129,7 @@ def run(duration_s: float = 60.0, queue_mb: float = 128.0, flooders: int = 2, si
 
         th = threading.Thread(target=legit_loop, daemon=True)
         th.start()
-        fl = [subprocess.Popen([sys.executable, "-m", "recorder.flood", "--publish", endpoint, "--duration",
+        fl = [subprocess.Popen([sys.executable, "-m", "deploy.flood", "--publish", endpoint, "--duration",
                                 str(duration_s), "--size", str(size)], stdout=subprocess.PIPE, text=True)
               for _ in range(flooders)]
         procs += fl
