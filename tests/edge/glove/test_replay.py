@@ -81,3 +81,30 @@ def test_bad_replay_arguments(tmp_path: Path, recording: Path) -> None:
         make_source(GloveConfig(source="replay", replay_from=str(tmp_path / "none.mcap"))).open()
     with pytest.raises(SourceError, match="episode 9"):
         make_source(GloveConfig(source="replay", replay_from=str(recording), episode=9)).open()
+
+
+def test_messages_stamped_zero_or_far_off_replay_by_log_time(tmp_path: Path) -> None:
+    """An event stamped t_capture_ns=0 (what the hand used to emit) and one stamped far in the future used to
+    anchor the replay on 0 (nothing published for ages) or park it; replay orders and paces them by log time."""
+    stamp = Stamper()
+    with make_source(GloveConfig(rig="src", realtime=False)) as src, SessionWriter(tmp_path / "z.mcap") as w:
+        for i in range(60):
+            t = T0 + i * PERIOD_NS
+            if i == 10:
+                k, p = stamp(Event("src", 0, 0, "info", labels={"reason": "resumed on fresh data"}))
+                w.write(k, p, t + 500)
+            if i == 20:
+                k, p = stamp(Event("src", 0, 2**63 - 1, "info", labels={"reason": "clock step"}))
+                w.write(k, p, t + 500)
+            for m in publish_order(src.step(t)):
+                k, p = stamp(m)
+                w.write(k, p, t + 1000)
+    msgs = _play(GloveConfig(source="replay", rig="again", replay_from=str(tmp_path), realtime=False), 200)
+    samples = [m for m in msgs if isinstance(m, GloveSample)]
+    assert len(samples) == 60
+    assert {b.t_capture_ns - a.t_capture_ns for a, b in pairwise(samples)} == {PERIOD_NS}  # paced as recorded
+    reasons = [m.labels.get("reason") for m in msgs if isinstance(m, Event)]
+    assert "resumed on fresh data" in reasons and "clock step" in reasons
+    ev = [i for i, m in enumerate(msgs) if isinstance(m, Event) and m.labels.get("reason") == "resumed on fresh data"]
+    before = [m for m in msgs[:ev[0]] if isinstance(m, GloveSample)]
+    assert len(before) == 11  # in its place by log time (after sample 10, captured 500 ns before), not first
