@@ -82,6 +82,8 @@ CASES = [
     case("hand-check-bad-toml", "hand check {file}", "{file}", "TOML"),
     case("glove-unknown-skeleton", "glove --source synthetic --duration 1 --skeleton noskeleton " + " ".join(ZENOH),
          "'noskeleton'"),
+    case("glove-tactile-port-missing", "glove --source tactile --duration 1 --tactile-port {tmp}/ttyNONE "
+         + " ".join(ZENOH), "{tmp}/ttyNONE", "--tactile-port"),
     case("glove-replay-missing", "glove --source replay --from {tmp}/none.mcap --duration 1 " + " ".join(ZENOH),
          "--from", "{tmp}/none.mcap"),
 ]

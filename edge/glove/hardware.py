@@ -51,12 +51,13 @@ class HardwareSource(GloveSource):
                 calib, check_id = cal.load(self.cfg.calibration), True
             else:
                 calib, check_id = cal.Calibration.nominal(0), False
-                log.warning("no --calibration: forces use the nominal curve (20 N at full scale); "
-                            "run `glh calibrate tactile` for real forces")
             self.health = PadHealth(calibration=calib if check_id else None)
             self.tactile = TactileReader(self.cfg.tactile_port, self.cfg.tactile_baud, calib,
                                          board_id_check=check_id)
             self.tactile.start()  # SourceError if the port is missing
+            if not check_id:  # warned once the board is there (a missing port stays one error line)
+                log.warning("no --calibration: forces use the nominal curve (20 N at full scale); "
+                            "run `glh calibrate tactile` for real forces")
         if self.cfg.mocap_url:
             from edge.glove.mocap import MocapReceiver
 
