@@ -41,9 +41,10 @@ STEADY_ENTITY = "{rig}/target/steady_prob"
 EVENTS_ENTITY = "{rig}/events"
 #: the 3D view's camera (hand frame, m: x toward the thumb, y toward the fingertips, z out of the palm):
 #: from the thumb side and a little in front of the palm, so flexion (a curl toward +z) is seen in profile
-EYE_M = (0.139, 0.089, 0.105)
-LOOK_AT_M = (0.0, 0.07, 0.04)
+EYE_M = (0.162, 0.102, 0.111)
+LOOK_AT_M = (0.0, 0.08, 0.035)
 FINGER_COLUMNS = 3
+PIN_S = 0.02  # half a frame at 15 Hz and more
 
 
 def _has(present: set[str] | None, entity: str) -> bool:
@@ -77,8 +78,14 @@ def finger_grids(rig: str, present: set[str] | None = None) -> list[rrb.Grid]:
             for quantity, unit, fingers in finger_contents(rig, present)]
 
 
-def rig_layout(rig: str, present: set[str] | None = None, force_max_n: float = FORCE_MAX_N) -> rrb.Container:
-    hand = rrb.Spatial3DView(
+def rig_layout(rig: str, present: set[str] | None = None, force_max_n: float = FORCE_MAX_N,
+               hand_at_s: float | None = None) -> rrb.Container:
+    """One rig's screen; `hand_at_s` pins the 3D hand to the glove frame at that `time_s` (± PIN_S) instead of
+    the time cursor (screenshots of a given moment; a view's time range applies on its own timeline only)."""
+    pinned = None if hand_at_s is None else rrb.VisibleTimeRange(
+        TIME_TIMELINE, start=rrb.TimeRangeBoundary.absolute(seconds=hand_at_s - PIN_S),
+        end=rrb.TimeRangeBoundary.absolute(seconds=hand_at_s + PIN_S))
+    hand = rrb.Spatial3DView(time_ranges=pinned,
         name=f"{rig} hand · pad colour = force, 0–{force_max_n:g} N (scale at the back)",
         contents=[f"{HAND3D_MEASURED_ENTITY.format(rig=rig)}/**", f"{HAND3D_TARGET_ENTITY.format(rig=rig)}/**",
                   HAND3D_LEGEND_ENTITY.format(rig=rig)],
@@ -140,10 +147,11 @@ def rrd_entities(path: str | Path) -> set[str]:
 
 
 def blueprint(rigs: list[str] | tuple[str, ...], present: Iterable[str] | None = None,
-              force_max_n: float = FORCE_MAX_N) -> rrb.Blueprint:
+              force_max_n: float = FORCE_MAX_N, hand_at_s: float | None = None) -> rrb.Blueprint:
     """One tab per rig (a single rig: its layout alone), the time panel on seconds from the start."""
     shown = None if present is None else set(present)
-    layouts = [rig_layout(r, shown, force_max_n) for r in sorted(rigs)] or [rrb.Spatial3DView(name="waiting for data")]
+    layouts = [rig_layout(r, shown, force_max_n, hand_at_s) for r in sorted(rigs)] or [
+        rrb.Spatial3DView(name="waiting for data")]
     root = layouts[0] if len(layouts) == 1 else rrb.Tabs(*layouts)
     return rrb.Blueprint(root, rrb.TimePanel(timeline=TIME_TIMELINE, state="expanded"),
                          rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),

@@ -121,3 +121,16 @@ def test_blueprint_hides_panels_without_data() -> None:
     assert names[1:] == ["thumb θ (rad)", "index θ (rad)", "index h (N)"], names  # no events, commands, ...
     full = view_names(rig_layout("demo"))
     assert len(full) == 1 + 1 + 12 + 3 and "steady probability (model)" in full and not any("̂" in n for n in full)
+
+
+def test_titles_fit_their_panels() -> None:
+    """Every panel title fits its panel at the browser test's 1600 px width (the web viewer is one canvas, so
+    this is checked on the layout: ~7.5 px per character of the 13 px UI font, ~100 px of title-bar icons)."""
+    from viewer.blueprint import FINGER_COLUMNS, rig_layout, view_names
+
+    names = view_names(rig_layout("demo"))
+    widths = {"hand": 1600 * 2 / 5, "panel": 1600 * 3 / 5 / FINGER_COLUMNS}
+    for name in names:
+        room = widths["hand"] if name.startswith("demo hand") or name.startswith("demo events") else widths["panel"]
+        assert len(name) * 7.5 + 100 <= room, f"{name!r} is cut at {room:.0f} px"
+    assert all("(" in n for n in names if " θ " in n or " h " in n)  # quantity and unit, not a bare finger name
