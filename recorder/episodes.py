@@ -25,6 +25,11 @@ from protocol.messages import Event
 
 METADATA_NAME = "glh.episodes"
 INDEX_VERSION = "1"
+#: episodes per file and labels per episode kept; beyond, events are counted in `overflow` (a flood of start or
+#: label events from one publisher must not grow the recorder's memory or the index without bound)
+MAX_EPISODES = 10_000
+MAX_LABELS = 256
+MAX_COUNTED_KEYS = 256  # keys counted per episode; the rest under "(other)"
 
 
 @dataclass
@@ -58,6 +63,7 @@ class EpisodeTracker:
         self._open: dict[str, EpisodeInfo] = {}  # rig -> open episode
         self._next_number: dict[str, int] = defaultdict(int)
         self._log_ns: int | None = None
+        self.overflow = 0  # events not applied: beyond MAX_EPISODES / MAX_LABELS
 
     def on_event(self, ev: Event, log_time_ns: int | None = None) -> None:
         handler = _EVENT_HANDLERS.get(ev.kind)
@@ -68,14 +74,20 @@ class EpisodeTracker:
     def on_message(self, key: str, rig: str | None) -> None:
         ep = self._open.get(rig) if rig is not None else None
         if ep is not None:
+            if key not in ep.counts and len(ep.counts) >= MAX_COUNTED_KEYS:
+                key = "(other)"
             ep.counts[key] = ep.counts.get(key, 0) + 1
 
     # -- event kinds -----------------------------------------------------------------
     def _start(self, ev: Event) -> None:
+        if len(self.episodes) >= MAX_EPISODES:
+            self.overflow += 1
+            return
         self._close(ev.rig, ev.t_capture_ns)
         number = ev.episode if ev.episode >= 0 else self._next_number[ev.rig]
         self._next_number[ev.rig] = max(self._next_number[ev.rig], number + 1)
-        ep = EpisodeInfo(len(self.episodes), ev.rig, number, ev.t_capture_ns, None, dict(ev.labels),
+        labels = dict(ev.labels) if len(ev.labels) <= MAX_LABELS else dict(list(ev.labels.items())[:MAX_LABELS])
+        ep = EpisodeInfo(len(self.episodes), ev.rig, number, ev.t_capture_ns, None, labels,
                          log_start_ns=self._log_ns)
         self.episodes.append(ep)
         self._open[ev.rig] = ep
@@ -83,13 +95,20 @@ class EpisodeTracker:
     def _stop(self, ev: Event) -> None:
         ep = self._target(ev)
         if ep is not None:
-            ep.labels.update(ev.labels)
+            self._merge(ep, ev.labels)
             self._close(ev.rig, ev.t_capture_ns)
 
     def _label(self, ev: Event) -> None:
         ep = self._target(ev)
         if ep is not None:
-            ep.labels.update(ev.labels)
+            self._merge(ep, ev.labels)
+
+    def _merge(self, ep: EpisodeInfo, labels: dict[str, str]) -> None:
+        new = [k for k in labels if k not in ep.labels]
+        if len(ep.labels) + len(new) > MAX_LABELS:
+            self.overflow += 1
+            labels = {k: v for k, v in labels.items() if k in ep.labels}
+        ep.labels.update(labels)
 
     def _target(self, ev: Event) -> EpisodeInfo | None:
         ep = self._open.get(ev.rig)

@@ -498,6 +498,7 @@ class SessionWriter:
                     "messages": str(st.messages), "bytes": str(st.bytes), "flagged": str(st.flagged),
                     "gaps": str(st.gaps), "missing": str(st.missing), "jumps": str(st.jumps),
                     "events_suppressed": str(st.events_suppressed), "rrd_skipped": str(st.rrd_skipped),
+                    "episode_events_dropped": str(self.episodes.overflow),
                     "flagged_by_key": json.dumps(st.flagged_by_key), "flagged_by_source": json.dumps(
                         st.flagged_by_source),
                     "validate": "full" if self.validate else "header", "closed_ns": str(time.time_ns()),

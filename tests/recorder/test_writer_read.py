@@ -290,3 +290,20 @@ def test_disk_full_and_unwritable_directory(tmp_path: Path) -> None:
         for i in range(10):
             w.write("glh/r1/glove/sample", codec.encode(every_message("r1", T0)[0]), T0 + i)
         w.close()
+
+
+def test_event_floods_are_bounded(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A publisher spamming start or label events cannot grow the episode index without bound."""
+    import recorder.episodes as episodes
+
+    monkeypatch.setattr(episodes, "MAX_EPISODES", 50)
+    t = episodes.EpisodeTracker()
+    for i in range(200):
+        t.on_event(Event("r1", i, T0 + i, "start", -1, {"object": "jar"}), T0 + i)
+    assert len(t.episodes) == 50 and t.overflow == 150
+    for i in range(600):
+        t.on_event(Event("r1", i, T0 + 1000 + i, "label", -1, {f"k{i}": "v"}), T0 + 1000 + i)
+    assert len(t.episodes[-1].labels) == episodes.MAX_LABELS and t.overflow == 150 + 600 - (episodes.MAX_LABELS - 1)
+    for i in range(300):
+        t.on_message(f"glh/r1/x/k{i}", "r1")
+    assert len(t.episodes[-1].counts) == episodes.MAX_COUNTED_KEYS + 1 and t.episodes[-1].counts["(other)"] == 44
