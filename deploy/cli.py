@@ -84,20 +84,52 @@ def main(argv: list[str] | None = None) -> int:
     return run_entry(COMMANDS[name][0], rest, f"glh {name}")
 
 
+#: third-party package (top-level module) -> the pip extra that brings it (pyproject.toml)
+EXTRA_OF: dict[str, str] = {
+    "serial": "wearable", "can": "hand", "mcap": "recorder", "zstandard": "recorder", "rerun": "recorder",
+    "foxglove": "viewer", "pyarrow": "viewer", "torch": "inference", "onnx": "inference",
+    "onnxruntime": "inference", "matplotlib": "inference", "mujoco": "sim", "tqdm": "sim", "cryptography": "deploy",
+}
+
+
+#: command -> the extra that has everything it needs
+COMMAND_EXTRA: dict[str, str] = {
+    "glove": "wearable", "calibrate": "wearable", "hand": "hand", "record": "recorder", "view": "viewer",
+    "export": "viewer", "import": "viewer", "train": "inference", "eval": "inference", "infer": "inference",
+    "sim": "sim", "deploy": "deploy", "bench": "all", "up": "all",
+}
+
+
+def missing_extra(e: ModuleNotFoundError, prog: str) -> str | None:
+    """The one-line hint for a package of another role's extra, or None when `e` is not one of those."""
+    top = (e.name or "").split(".")[0]
+    if top not in EXTRA_OF:
+        return None
+    extra = COMMAND_EXTRA.get(prog.split()[1] if len(prog.split()) > 1 else "", EXTRA_OF[top])
+    return f"{prog}: needs the {top} package, which this install lacks: pip install 'glh[{extra}]'"
+
+
 def run_entry(target: str, argv: list[str], prog: str) -> int:
     """Import "module:function" lazily and call it with argv; a missing module is a clear error."""
     module_name, _, func = target.partition(":")
     try:
         entry = getattr(importlib.import_module(module_name), func)
     except ModuleNotFoundError as e:
-        if not (e.name or "").startswith(module_name.split(".")[0]):
+        hint = missing_extra(e, prog)
+        if hint is None and not (e.name or "").startswith(module_name.split(".")[0]):
             raise
-        print(f"{prog}: not available in this build ({e.name} is missing)", file=sys.stderr)
+        print(hint or f"{prog}: not available in this build ({e.name} is missing)", file=sys.stderr)
         return 2
     try:
         return int(entry(argv) or 0)
     except KeyboardInterrupt:
         return 130
+    except ModuleNotFoundError as e:  # a role's install without another role's package (per-role extras)
+        hint = missing_extra(e, prog)
+        if hint is None:
+            raise
+        print(hint, file=sys.stderr)
+        return 2
     except GlhError as e:  # a command that let one escape still ends in one line
         print(f"{prog}: {e}", file=sys.stderr)
         return 1
