@@ -237,9 +237,9 @@ class Builder:
                                              "nsec": s.t_capture_ns % 1_000_000_000}}
         for finger, nodes in FINGERS.items():
             idx = [NODE_INDEX[n] for n in nodes]
-            out[finger] = {"angle_rad": {n: float(s.angle_rad[i]) for n, i in zip(nodes, idx, strict=True)},
-                           "force_n": {n: float(s.force_n[i]) for n, i in zip(nodes, idx, strict=True)},
-                           "force_total_n": float(s.force_n[idx].sum())}
+            out[finger] = {"angle_rad": {n: round(float(s.angle_rad[i]), 7) for n, i in zip(nodes, idx, strict=True)},
+                           "force_n": {n: round(float(s.force_n[i]), 7) for n, i in zip(nodes, idx, strict=True)},
+                           "force_total_n": round(float(s.force_n[idx].sum()), 7)}
         return out
 
 
