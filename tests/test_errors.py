@@ -84,6 +84,16 @@ CASES = [
          "'noskeleton'"),
     case("glove-tactile-port-missing", "glove --source tactile --duration 1 --tactile-port {tmp}/ttyNONE "
          + " ".join(ZENOH), "{tmp}/ttyNONE", "--tactile-port"),
+    # fixed elsewhere in the same sweep, driven here too
+    case("zenoh-config-missing", "glove --source synthetic --duration 1 --zenoh-config {tmp}/none.json5",
+         "--zenoh-config", "{tmp}/none.json5"),
+    case("zenoh-config-not-json5", "glove --source synthetic --duration 1 --zenoh-config {file}", "--zenoh-config",
+         "{file}", "JSON5"),
+    *(case(f"{cmd}-connect-not-an-endpoint", f"{argv} --connect notanendpoint", "--connect", "'notanendpoint'")
+      for cmd, argv in (("glove", "glove --source synthetic --duration 1"),
+                        ("record", "record --out {tmp}/r --duration 1"))),
+    case("deploy-certs-out-unwritable", "deploy certs --out /proc/nope", "/proc/nope", "--out"),
+    case("view-save-unwritable", f"view {{demos}} --save {UNWRITABLE}.rrd", "--save", f"{UNWRITABLE}.rrd"),
     case("glove-replay-missing", "glove --source replay --from {tmp}/none.mcap --duration 1 " + " ".join(ZENOH),
          "--from", "{tmp}/none.mcap"),
 ]
