@@ -16,7 +16,12 @@ Access control lives in the routers (ingress): default deny; every known role
 may subscribe / query / receive; only `inference` may put `glh/*/target`,
 only `hand` `glh/*/command` and `glh/*/hand/state`, only `wearable`
 `glh/*/glove/**`, only `operator` `glh/*/estop`; each role may hold only its
-own liveliness token `glh/*/alive/<role>`. An unknown peer (no certificate,
+own liveliness token `glh/*/alive/<role>`. Per rig (`--rigs a,b`): each
+rig's wearable has its own identity `wearable-<rig>` (certificate common name
+or user name) and may publish only its own rig's keys (`glh/<rig>/glove/**`,
+`glh/<rig>/event`) and hold only `glh/<rig>/alive/glove`, so one wearable
+cannot feed or hijack another rig's stream; the plain `wearable` identity
+then only reads. An unknown peer (no certificate,
 wrong password) cannot open a session at all.
 Timestamping is on in every session, so a subscriber can attribute a sample
 to the session that published it (`sample.timestamp.get_id()`): the
@@ -66,9 +71,22 @@ ALL_MESSAGES = ["put", "delete", "liveliness_token", *READ_MESSAGES, *SERVE_MESS
 ADMINSPACE = {"enabled": True, "permissions": {"read": True, "write": False}}
 
 
-def access_control(security: str = "tls") -> dict[str, Any]:
-    """The routers' ACL: default deny; per-role put / token rules on ingress; delivery to every known role."""
+def wearable_name(rig: str) -> str:
+    """The identity of one rig's wearable: its certificate's common name (tls) or its user name (usrpwd)."""
+    from protocol.keys import validate_rig
+
+    return f"wearable-{validate_rig(rig)}"
+
+
+def access_control(security: str = "tls", rigs: tuple[str, ...] | list[str] = ()) -> dict[str, Any]:
+    """The routers' ACL: default deny; per-role put / token rules on ingress; delivery to every known role.
+
+    With `rigs`, each rig's wearable is its own subject (`wearable-<rig>`: certificate common name or user name)
+    that may put only `glh/<rig>/glove/**` and `glh/<rig>/event` and hold only `glh/<rig>/alive/glove`; the
+    plain `wearable` identity may then only read (Zenoh's ACL matches fixed key expressions per subject, so the
+    rigs are listed, one subject each)."""
     roles = [r for r in ROLES if r != "router"]
+    names = [wearable_name(r) for r in rigs]
     rules: list[dict[str, Any]] = [
         {"id": "read", "messages": READ_MESSAGES, "flows": ["ingress", "egress"], "permission": "allow",
          "key_exprs": ["glh/**", "@/**"]},
@@ -84,22 +102,30 @@ def access_control(security: str = "tls") -> dict[str, Any]:
         {"id": "router-all", "messages": ALL_MESSAGES, "flows": ["ingress", "egress"], "permission": "allow",
          "key_exprs": ["**", "@/**"]},
     ]
-    for r in roles:
-        if PUTS[r]:
+    puts, tokens = dict(PUTS), dict(TOKENS)
+    if rigs:
+        puts["wearable"], tokens["wearable"] = [], []
+        for rig, name in zip(rigs, names, strict=True):
+            puts[name] = [f"glh/{rig}/glove/**", f"glh/{rig}/event"]
+            tokens[name] = [f"glh/{rig}/alive/glove"]
+    for r in [*roles, *names]:
+        if puts[r]:
             rules.append({"id": f"put-{r}", "messages": ["put", "delete"], "flows": ["ingress"],
-                          "permission": "allow", "key_exprs": PUTS[r]})
-        rules.append({"id": f"token-{r}", "messages": ["liveliness_token"], "flows": ["ingress"],
-                      "permission": "allow", "key_exprs": TOKENS[r]})
+                          "permission": "allow", "key_exprs": puts[r]})
+        if tokens[r]:
+            rules.append({"id": f"token-{r}", "messages": ["liveliness_token"], "flows": ["ingress"],
+                          "permission": "allow", "key_exprs": tokens[r]})
     subjects: list[dict[str, Any]] = []
-    for r in ROLES:
+    for r in [*ROLES, *names]:
         if security == "tls":
             subjects.append({"id": r, "cert_common_names": [r]})
         else:
             subjects.append({"id": r, "usernames": [r]})
     policies: list[dict[str, Any]] = [{"id": "router", "rules": ["router-all"], "subjects": ["router"]}]
-    for r in roles:
+    for r in [*roles, *names]:
         policies.append({"id": r, "rules": ["read", "serve-in", "serve-out", "deliver",
-                                            *([f"put-{r}"] if PUTS[r] else []), f"token-{r}"],
+                                            *([f"put-{r}"] if puts[r] else []),
+                                            *([f"token-{r}"] if tokens[r] else [])],
                          "subjects": [r]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
@@ -107,10 +133,17 @@ def access_control(security: str = "tls") -> dict[str, Any]:
 
 def role_config(role: str, security: str = "tls", cert_dir: str = CERT_DIR, connect: list[str] | None = None,
                 listen: list[str] | None = None, users_file: str = USERS_FILE, password: str | None = None,
-                lease_ms: int = 2000, multicast: bool = False) -> dict[str, Any]:
-    """The Zenoh config (a dict, JSON5-compatible) of one role."""
+                lease_ms: int = 2000, multicast: bool = False, rig: str | None = None,
+                rigs: tuple[str, ...] | list[str] = ()) -> dict[str, Any]:
+    """The Zenoh config (a dict, JSON5-compatible) of one role.
+
+    `rig` (wearable only): the config of that rig's wearable, identity `wearable-<rig>` (its certificate and
+    key files, or its user name). `rigs` (router only): the per-rig wearable subjects of its ACL."""
     if role not in ROLES:
         raise ValueError(f"unknown role {role!r}; known: {', '.join(ROLES)}")
+    if rig is not None and role != "wearable":
+        raise ValueError(f"rig= is for the wearable role, not {role!r}")
+    ident = wearable_name(rig) if rig is not None else role  # the certificate / user name
     if security not in SECURITY:
         raise ValueError(f"unknown security {security!r}; known: {', '.join(SECURITY)}")
     router = role == "router"
@@ -132,16 +165,16 @@ def role_config(role: str, security: str = "tls", cert_dir: str = CERT_DIR, conn
     if security != "none":
         tls: dict[str, Any] = {"root_ca_certificate": f"{cert_dir}/ca.pem", "verify_name_on_connect": True}
         if router or security == "tls":
-            tls |= {"listen_private_key": f"{cert_dir}/{role}.key", "listen_certificate": f"{cert_dir}/{role}.pem"}
+            tls |= {"listen_private_key": f"{cert_dir}/{ident}.key", "listen_certificate": f"{cert_dir}/{ident}.pem"}
         if security == "tls":
-            tls |= {"enable_mtls": True, "connect_private_key": f"{cert_dir}/{role}.key",
-                    "connect_certificate": f"{cert_dir}/{role}.pem"}
+            tls |= {"enable_mtls": True, "connect_private_key": f"{cert_dir}/{ident}.key",
+                    "connect_certificate": f"{cert_dir}/{ident}.pem"}
         conf["transport"]["link"]["tls"] = tls
         if security == "usrpwd":
             conf["transport"]["auth"] = {"usrpwd": (
-                {"dictionary_file": users_file} if router else {"user": role, "password": password or "CHANGE-ME"})}
+                {"dictionary_file": users_file} if router else {"user": ident, "password": password or "CHANGE-ME"})}
     if router and security != "none":
-        conf["access_control"] = access_control(security)
+        conf["access_control"] = access_control(security, rigs)
     return conf
 
 
