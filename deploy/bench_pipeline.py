@@ -38,7 +38,7 @@ import numpy as np
 from deploy.procs import free_port, spawn_glh, stop_all
 from protocol import codec, keys
 from protocol.messages import Command, GloveSample, Target
-from protocol.zenoh_args import open_session, zenoh_args
+from protocol.zenoh_args import Mode, open_session, zenoh_args
 
 PING, PONG = "glhbench/ping", "glhbench/pong"
 TARGET_P50_MS, TARGET_P99_MS = 2.0, 5.0
@@ -92,7 +92,7 @@ def _spawn(role: str, *args: str) -> subprocess.Popen:
 
 
 MODES = ("peer", "client")
-_MODE = "peer"  # how every process of the bench meets the others (main() sets it from --mode)
+_MODE: Mode = "peer"  # how every process of the bench meets the others (main() sets it from --mode)
 
 
 def _client(endpoint: str) -> argparse.Namespace:

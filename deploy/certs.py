@@ -42,7 +42,7 @@ def _write_key(path: Path, key) -> None:
 def _sans(names: list[str]):
     from cryptography import x509
 
-    out = []
+    out: list[x509.GeneralName] = []
     for n in dict.fromkeys(["localhost", "127.0.0.1", *names]):
         try:
             out.append(x509.IPAddress(ipaddress.ip_address(n)))
@@ -69,7 +69,10 @@ def make_certs(out: str | Path, roles: tuple[str, ...] | list[str] = ROLES, sans
     if ca_key_p.exists() and ca_p.exists():  # reuse: new role certs stay valid against the deployed CA
         if ca_key_p.stat().st_mode & 0o077:  # an existing CA key readable by others: make it private
             os.chmod(ca_key_p, 0o600)
-        ca_key = serialization.load_pem_private_key(ca_key_p.read_bytes(), None)
+        loaded = serialization.load_pem_private_key(ca_key_p.read_bytes(), None)
+        if not isinstance(loaded, ec.EllipticCurvePrivateKey):
+            raise ValueError(f"{ca_key_p}: not an elliptic-curve key (this CA was not made by glh deploy certs)")
+        ca_key = loaded
         ca = x509.load_pem_x509_certificate(ca_p.read_bytes())
     else:
         ca_key = ec.generate_private_key(ec.SECP256R1())

@@ -319,14 +319,17 @@ def main(argv: list[str] | None = None) -> int:
     if a.cmd == "users":
         from deploy.zenoh_roles import make_users
 
-        bad = [x for x in a.roles.split(",") if x and x not in ROLES]
-        if bad:
-            ap.error(f"--roles: unknown {', '.join(bad)}")
+        unknown = [x for x in a.roles.split(",") if x and x not in ROLES]
+        if unknown:
+            ap.error(f"--roles: unknown {', '.join(unknown)}")
         try:
             users = make_users(a.out, _with_rigs([x for x in a.roles.split(",") if x], rigs))
-        except (OSError, ValueError) as e:
+        except OSError as e:
             print(f"glh deploy users: {_why(e, a.out)}", file=sys.stderr)
             return 1
+        except ValueError as e:  # a role or rig name that is not a plain file name
+            print(f"glh deploy users: {e}", file=sys.stderr)
+            return 2
         print(f"{a.out}: {', '.join(users)} (install it on the router as /etc/glh/zenoh-users.txt, mode 0600; "
               f"`glh deploy render --security usrpwd --users {a.out}` writes each role's password into its config)")
         return 0
@@ -355,14 +358,14 @@ def main(argv: list[str] | None = None) -> int:
         if a.users is not None and a.security != "usrpwd":
             ap.error("--users needs --security usrpwd")
         try:
-            paths = render(a.out, a.security, a.cert_dir, a.router, a.users, rigs)
+            rendered = render(a.out, a.security, a.cert_dir, a.router, a.users, rigs)
         except (RoleError, ValueError) as e:
             print(f"glh deploy render: {e}", file=sys.stderr)
             return 2
         except OSError as e:
             print(f"glh deploy render: {_why(e, a.out)}", file=sys.stderr)
             return 1
-        for p in paths:
+        for p in rendered:
             print(p)
         return 0
     names = sorted(p.stem for p in ROLES_DIR.glob("*.toml")) if a.role == "all" else [a.role]
@@ -375,8 +378,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"glh deploy check: {e}", file=sys.stderr)
             return 2
         print(explain(role))
-        for e in errs:
-            print(f"  ERROR: {e}")
+        for err in errs:
+            print(f"  ERROR: {err}")
         print(f"  {'OK' if not errs else f'{len(errs)} problem(s)'}\n")
         bad += bool(errs)
     return 1 if bad else 0

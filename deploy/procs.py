@@ -107,10 +107,10 @@ def signal_all(procs: Iterable[subprocess.Popen | None], sig: int) -> None:
 
 def stop_all(procs: Iterable[subprocess.Popen | None], sig: int = signal.SIGTERM, grace_s: float = 10.0) -> None:
     """Send `sig` to every running process, wait for all within one grace period, then kill the rest."""
-    procs = [p for p in procs if p is not None]
-    signal_all(procs, sig)
+    live = [p for p in procs if p is not None]
+    signal_all(live, sig)
     deadline = time.monotonic() + grace_s
-    for p in procs:
+    for p in live:
         try:
             p.wait(max(deadline - time.monotonic(), 0.1))
         except subprocess.TimeoutExpired:

@@ -101,7 +101,8 @@ def _publish(endpoint: str, config: str | None, per_key: int, max_s: float, size
         keys = (f"glh/{RIG}/glove/sample", f"glh/{RIG}/target")
         pubs = [z.declare_publisher(k, congestion_control=cc) for k in keys]
         deadline = time.monotonic() + 15
-        while not all(p.matching_status.matching for p in pubs) and time.monotonic() < deadline:
+        # matching_status is a MatchingStatus (zenoh 1.10.2's stub says bool)
+        while not all(p.matching_status.matching for p in pubs) and time.monotonic() < deadline:  # type: ignore[attr-defined]
             time.sleep(0.05)
         time.sleep(1.0)  # every subscriber of the run declared (matching says at least one): settle
         t0 = time.monotonic()
@@ -189,7 +190,7 @@ def run(per_key: int = 1_000_000, max_s: float = 240.0, config: str | None = Non
         t0 = time.monotonic()
         while time.monotonic() - t0 < max_s + 30:
             sent, done = state["sent"], state["done"]
-            row = {"t": round(time.monotonic() - t0, 1), "sent": 2 * sent}
+            row: dict[str, float | None] = {"t": round(time.monotonic() - t0, 1), "sent": 2 * sent}
             for name, p in procs.items():
                 row[name] = rss_mb(p.pid)
             series.append(row)
@@ -204,7 +205,7 @@ def run(per_key: int = 1_000_000, max_s: float = 240.0, config: str | None = Non
         reader.join(5)
         sent = state["sent"]
         time.sleep(2.0)  # let the services finish their backlog before the last sample (bounded)
-        last = {"t": round(time.monotonic() - t0, 1), "sent": 2 * sent}
+        last: dict[str, float | None] = {"t": round(time.monotonic() - t0, 1), "sent": 2 * sent}
         for name, p in procs.items():
             last[name] = rss_mb(p.pid) if p.poll() is None else None
         series.append(last)

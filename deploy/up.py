@@ -492,7 +492,7 @@ def main(argv: list[str] | None = None) -> int:
     for c in children:  # the recorder's last line: messages, gaps and missing per publisher
         if c.argv[0] == "record" and c.tail:
             print(f"glh up: {c.name}: {c.last()}", file=sys.stderr)
-    for e in sup.events:
-        print(f"glh up: event: {e}", file=sys.stderr)
+    for event in sup.events:
+        print(f"glh up: event: {event}", file=sys.stderr)
     print(summary(a.out, t_wall, rigs, grasps=a.sim))
     return 0

@@ -54,7 +54,14 @@ class SourceError(GlhError):
 
 
 class FrameError(SourceError):
-    """One raw frame (BVH packet, tactile serial frame) is malformed; it is counted and skipped."""
+    """One raw frame (BVH packet, tactile serial frame) is malformed; it is counted and skipped.
+
+    `kind` is the counter it is counted under (e.g. "values", "header"); the message says the rest.
+    """
+
+    def __init__(self, message: str, kind: str = "malformed"):
+        super().__init__(message)
+        self.kind = kind
 
 
 class SessionError(GlhError):

@@ -530,9 +530,7 @@ class BvhStreamParser:
 
 
 def _frame_error(kind: str, reason: str) -> FrameError:
-    e = FrameError(reason)
-    e.kind = kind  # type: ignore[attr-defined]
-    return e
+    return FrameError(reason, kind)
 
 
 # --------------------------------------------------------------------------- encoding (simulated broadcaster)

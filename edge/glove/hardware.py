@@ -15,6 +15,7 @@ forces (a calibration file for another glove) are never published as forces.
 from __future__ import annotations
 
 import logging
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,6 +25,10 @@ from edge.glove.source import GloveConfig, GloveSource
 from protocol.errors import FrameError
 from protocol.messages import GloveSample, Message, RawMocapFrame
 from protocol.topology import NUM_NODES
+
+if TYPE_CHECKING:
+    from edge.glove.mocap import MocapReceiver
+    from edge.glove.tactile import PadHealth, TactileReader
 
 log = logging.getLogger("glh.glove.hardware")
 
@@ -36,9 +41,9 @@ class HardwareSource(GloveSource):
         self.skeleton = load_skeleton(cfg.skeleton or default_skeleton_id(cfg.side))
         self.side = self.skeleton.side
         self.fuser = Fuser(cfg.rate_hz)
-        self.mocap = None
-        self.tactile = None
-        self.health = None
+        self.mocap: MocapReceiver | None = None
+        self.tactile: TactileReader | None = None
+        self.health: PadHealth | None = None
         self.rejected = 0  # frames a reader accepted but the contract refused (e.g. out of range)
         self._mocap_seen = self._tactile_seen = 0
 
@@ -90,7 +95,7 @@ class HardwareSource(GloveSource):
                 self.fuser.add_mocap(s.t_capture_ns, s.angle_rad)
                 self._mocap_seen += 1
         calibrated = True
-        if self.tactile is not None:
+        if self.tactile is not None and self.health is not None:  # open() makes both or neither
             for r in self.tactile.poll():
                 self.health.update(r.t_capture_ns, r.raw_counts)
                 calibrated = r.calibrated
@@ -106,7 +111,7 @@ class HardwareSource(GloveSource):
                 self._tactile_seen += 1
         fused = self.fuser.sample(t_capture_ns)
         valid = np.zeros(NUM_NODES, bool)
-        if self.tactile is not None and fused.tactile_valid and calibrated:
+        if self.health is not None and fused.tactile_valid and calibrated:
             valid = self.health.valid_mask()
         force = np.where(valid, fused.force_n, 0.0).astype(np.float32)
         out.append(GloveSample(rig, 0, t_capture_ns, self.side, self.skeleton.id, self.skeleton.bone_length_m,

@@ -261,7 +261,7 @@ class SyntheticSource(GloveSource):
             (ep, tau, theta, theta_dot, h), raw = self.state(t_s), None
             sample = self._sample(t_capture_ns, theta, theta_dot, h)
         out = self._events(ep, tau, t_capture_ns)
-        if self._wants_raw():
+        if self._wants_raw() and self._t_prev_ns is not None:  # _wants_raw() checks it too; said for mypy
             out = self._raw((self.tick - 1) / self.cfg.rate_hz, t_s, self._t_prev_ns, t_capture_ns, raw) + out
         out.append(sample)
         self._t_prev_ns = t_capture_ns

@@ -213,7 +213,7 @@ class TactileReader:
 
     def __init__(
         self,
-        port: str | serial.SerialBase,
+        port: str | serial.Serial,
         baud: int = DEFAULT_BAUD,
         calibration: Calibration | None = None,
         board_id_check: bool = True,
@@ -225,7 +225,7 @@ class TactileReader:
     ) -> None:
         self.port_flag = port_flag  # the command-line flag the error hint names
         if isinstance(port, serial.SerialBase):
-            self._port_obj: serial.SerialBase | None = port
+            self._port_obj: serial.Serial | None = port
             self.port_name = str(port.port or port)
         else:
             self._port_obj = None
@@ -242,12 +242,12 @@ class TactileReader:
         self._cond = threading.Condition()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._ser: serial.SerialBase | None = None
+        self._ser: serial.Serial | None = None
         self._mismatch_logged = False
 
     # ---- lifecycle ---------------------------------------------------------------------
 
-    def _open_port(self) -> serial.SerialBase:
+    def _open_port(self) -> serial.Serial:
         """Open the port (override in tests); raises SerialException / OSError / ValueError."""
         if self._port_obj is not None:
             if not self._port_obj.is_open:

@@ -90,10 +90,10 @@ class HandDriver(ABC):
 
     name: ClassVar[str] = "?"
     #: True when read() measures force (False: the controller uses the glove's pad forces only)
-    measures_force: ClassVar[bool] = True
+    measures_force: bool = True  # a class default; the sim driver sets it per instance (remote hand)
     #: True when the glove is worn on this hand itself and read() cannot measure position (the remote sim
     #: hand): the controller starts its set-point from the glove's angles when it (re)activates
-    position_from_glove: ClassVar[bool] = False
+    position_from_glove: bool = False
 
     def __init__(self, profile: HandProfile, config: DriverConfig | None = None):
         self.profile = profile

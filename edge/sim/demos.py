@@ -34,7 +34,7 @@ EPISODE_SPACING_NS = 12_000_000_000
 
 def specs(objects: list[str], demonstrators: list[str], grasps: int, seed: int, raw: bool,
           rnd: Randomization = Randomization()) -> list[EpisodeSpec]:
-    out = []
+    out: list[EpisodeSpec] = []
     for sk in demonstrators:
         for obj in objects:
             for _ in range(grasps):

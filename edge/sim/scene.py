@@ -167,8 +167,8 @@ def _hand_xml(g: HandGeometry, act: Actuation) -> str:
             out.append(f'<body name="Thumb{k}" pos="{_v(p)}" gravcomp="1">')
             out.append(f'<joint name="HandThumb{k}" axis="{_v(flex_axis)}" range="{_v(JOINT_RANGE[f"HandThumb{k}"])}" '
                        'damping="0.03" armature="0.001"/>')
-        tip = d * (L - rad if k == 3 else L)
-        out.append(f'<geom name="pad:Thumb{k}" type="capsule" fromto="0 0 0 {_v(tip)}" size="{rad:.6g}" '
+        thumb_tip = d * (L - rad if k == 3 else L)  # a vector, where the fingers' tip is a length
+        out.append(f'<geom name="pad:Thumb{k}" type="capsule" fromto="0 0 0 {_v(thumb_tip)}" size="{rad:.6g}" '
                    f'mass="{0.015 * L / 0.04:.6g}" {hand_geom} rgba="0.9 0.75 0.65 1"/>')
         p = d * L
     out.append("</body></body></body>")
