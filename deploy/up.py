@@ -467,7 +467,7 @@ def main(argv: list[str] | None = None) -> int:
                 def dashboard() -> list[str]:
                     width = shutil.get_terminal_size((160, 20)).columns
                     lines = [f"{c.name:<12} {c.status}"[:width] for c in children]
-                    return lines + [line[:width] for line in mon.lines()] + [board.line()]
+                    return lines + [line[:width] for line in mon.lines()] + ([board.line()] if a.sim else [])
 
                 while not stop.wait(1.0):
                     sup.poll()
@@ -486,7 +486,8 @@ def main(argv: list[str] | None = None) -> int:
     except GlhError as e:
         print(f"glh up: {e}", file=sys.stderr)
         return 1
-    print(f"glh up: {board.line()}", file=sys.stderr)
+    if a.sim:  # synthetic gloves grasp nothing: no success rate
+        print(f"glh up: {board.line()}", file=sys.stderr)
     for rig, v in sorted(mon.rigs.items()):
         print(f"glh up: {rig}: {v.samples} samples, {v.gaps} gaps, {v.bad} malformed", file=sys.stderr)
     for c in children:  # the recorder's last line: messages, gaps and missing per publisher

@@ -49,3 +49,14 @@ def test_synthetic_gloves_get_no_grasp_table(tmp_path):
     text = summary(tmp_path, 0, ["rig1"], grasps=False)
     assert len(text.splitlines()) == 1 and "SR" not in text and "FEM" not in text
     assert text.startswith("2 synthetic glove episode(s)") and f"Replay: glh view {tmp_path / 's.mcap'}" in text
+
+
+def test_glh_up_without_sim_ends_with_the_episode_line_not_a_grasp_table(tmp_path):
+    from tests.helpers import free_port, glh, stop
+
+    p = glh("up", "--port", str(free_port()), "--duration", "8", "--out", str(tmp_path / "rec"))
+    out, err = stop(p, timeout=90)
+    assert p.returncode == 0, err[-2000:]
+    last = out.strip().splitlines()[-1]
+    assert "synthetic glove episode(s) recorded" in last and "Replay: glh view" in last, out[-2000:]
+    assert "SR " not in out and "FEM-AT" not in out and "0.00 ± 0.00" not in out
