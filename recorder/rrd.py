@@ -397,7 +397,7 @@ class EntityWriter:
     def _pose(self, base: str, bones: np.ndarray, angle: np.ndarray, force: np.ndarray, side: str,
               style: dict[str, Any], times: list[rr.TimeColumn]) -> None:
         n = len(angle)
-        pads, strips = forward(bones, angle, side)  # (N, 25, 3), [(N, L, 3)]
+        pads, strips = forward(bones, angle, "left" if side == "left" else "right")  # (N, 25, 3), [(N, L, 3)]
         f = np.asarray(force, np.float32)
         self._once(f"{base}/pads", rr.Points3D.from_fields(labels=list(NODE_NAMES), show_labels=False))
         self._send(f"{base}/pads", times, rr.Points3D.columns(

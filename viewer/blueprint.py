@@ -150,8 +150,8 @@ def blueprint(rigs: list[str] | tuple[str, ...], present: Iterable[str] | None =
               force_max_n: float = FORCE_MAX_N, hand_at_s: float | None = None) -> rrb.Blueprint:
     """One tab per rig (a single rig: its layout alone), the time panel on seconds from the start."""
     shown = None if present is None else set(present)
-    layouts = [rig_layout(r, shown, force_max_n, hand_at_s) for r in sorted(rigs)] or [
-        rrb.Spatial3DView(name="waiting for data")]
+    layouts: list[rrb.Container | rrb.View] = [rig_layout(r, shown, force_max_n, hand_at_s) for r in sorted(rigs)]
+    layouts = layouts or [rrb.Spatial3DView(name="waiting for data")]
     root = layouts[0] if len(layouts) == 1 else rrb.Tabs(*layouts)
     return rrb.Blueprint(root, rrb.TimePanel(timeline=TIME_TIMELINE, state="expanded"),
                          rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),

@@ -95,7 +95,7 @@ def rerun_binary() -> str:
     """The viewer binary rerun-sdk ships (`rerun_cli/rerun`), not the Python wrapper that would run it as
     its own child (stopping the wrapper orphans the viewer)."""
     try:
-        import rerun_cli
+        import rerun_cli  # type: ignore[import-untyped]
 
         exe = Path(rerun_cli.__file__).with_name("rerun")
         if exe.exists():
@@ -277,7 +277,7 @@ def open_target(a: argparse.Namespace, stack: ExitStack, name: str) -> Target:
     from recorder.rrd import APPLICATION_ID
 
     mode = mode_of(a)
-    sinks: list[object] = []
+    sinks: list[Any] = []
     t = Target(rec=None)
     if a.save:
         sinks.append(rr.FileSink(str(a.save)))
@@ -436,7 +436,7 @@ def _run(a: argparse.Namespace, sig: Signals) -> int:
         worker = threading.Thread(target=work, daemon=True, name="glh-view")
         worker.start()
         t_served: float | None = None
-        exited: tuple[str, int, str] | None = None  # (what, exit status, last line) of a child that ended itself
+        exited: tuple[str, int | None, str] | None = None  # (what, exit status, last line) of a child that ended itself
         while True:
             if stop.wait(0.1):
                 break
