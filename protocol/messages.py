@@ -29,6 +29,12 @@ ACTUATOR_FORCE_MAX_N = 200.0
 ACTUATOR_POSITION_MAX = 1e6  # raw actuator units (0-1000 Inspire, 0-4095 Ruiyan, radians sim)
 INT64_MAX = 2**63 - 1
 TEXT_MAX = 256
+STATUS_UNMEASURED = 0xFFFF  # HandState.status of an actuator its driver cannot read back (open loop)
+#: HandState.flags bits, per actuator
+STATE_POSITION_MEASURED = 1  # position read back from the device (else: the echoed set-point)
+STATE_FORCE_MEASURED = 2  # force read back from the device (else: 0, not measured)
+STATE_STALE = 4  # the value is older than one control period
+STATE_FAULT = 8  # the device reports a fault for this actuator (the controller holds the safe state)
 EVENT_KINDS = (
     "start", "stop", "label", "annotation", "phase", "gap", "watchdog", "safe_state", "estop", "error", "info",
 )
@@ -70,8 +76,8 @@ def strings_field():
     return _f("strings")
 
 
-def ints_field(lo: int = 0, hi: int = 2**32 - 1):
-    return _f("ints", lo=lo, hi=hi)
+def ints_field(lo: int = 0, hi: int = 2**32 - 1, default: Any = dataclasses.MISSING):
+    return _f("ints", default, lo=lo, hi=hi)
 
 
 def labels_field():
@@ -338,9 +344,28 @@ class HandState(Message):
     status: tuple[int, ...] = ints_field()  # (C,) driver status codes
     error: tuple[int, ...] = ints_field()  # (C,) driver error bits
     safe_state: bool = bool_field(default=False)
+    #: (C,) STATE_* bits per actuator: whether position / force were read back from the device or are echoed
+    #: set-points (open-loop drivers), stale data, a latched fault. () in messages from builds before the field:
+    #: read it through position_measured() / force_measured(), which then fall back to the status code
+    flags: tuple[int, ...] = ints_field(0, 0xFF, default=())
+    simulated: bool = bool_field(default=False)  # the hand is a simulation (simulated device or driver)
 
     def check(self) -> None:
         _same_length(self, ("position", "force_n", "status", "error"), "actuator_names")
+        if self.flags:
+            _same_length(self, ("flags",), "actuator_names")
+
+    def position_measured(self) -> np.ndarray:
+        """(C,) bool: True where position was read back from the device, False where it echoes the set-point."""
+        if self.flags:
+            return np.array([bool(f & STATE_POSITION_MEASURED) for f in self.flags])
+        return np.array([s != STATUS_UNMEASURED for s in self.status])
+
+    def force_measured(self) -> np.ndarray:
+        """(C,) bool: True where force was read back from the device (False: 0 / not measured)."""
+        if self.flags:
+            return np.array([bool(f & STATE_FORCE_MEASURED) for f in self.flags])
+        return np.array([s != STATUS_UNMEASURED for s in self.status])
 
 
 @dataclass(eq=False)

@@ -31,7 +31,7 @@ services:
     <<: *glh
     image: glh-hand
     build: {context: ../.., dockerfile: deploy/roles/Containerfile, args: {EXTRAS: hand}}
-    command: ["hand", "--rig", "lab1", "--profile", "inspire-right", "--driver", "inspire", "--port", "sim://inspire",
+    command: ["hand", "--rig", "lab1", "--profile", "inspire-right", "--driver", "inspire", "--port", "sim://inspire", "--simulated",
               "--zenoh-config", "/etc/glh/zenoh/hand.json5"]
   recorder:
     <<: *glh

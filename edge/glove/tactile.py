@@ -75,6 +75,9 @@ class TactileFrame:
     board_id: int
     seq: int
     raw_counts: np.ndarray
+    #: bytes of the chunk that completed this frame that came after its last byte (the reader back-dates the
+    #: frame's arrival by this many byte times)
+    bytes_after: int = 0
 
 
 @dataclass
@@ -115,8 +118,11 @@ class TactileStreamParser:
         self.stats.bytes_skipped += n
 
     def feed(self, data: bytes | bytearray | memoryview) -> list[TactileFrame]:
+        """Frames completed by `data`, oldest first; each knows how many bytes of `data` followed it."""
         buf = self._buf
         buf += data
+        # every frame completed here ends inside `data`: its end's distance from the end of the buffer is
+        # the number of bytes of `data` that came after it
         out: list[TactileFrame] = []
         st = self.stats
         while True:
@@ -149,13 +155,14 @@ class TactileStreamParser:
             board_id, seq = struct.unpack_from("<HH", body)
             counts = np.frombuffer(body, dtype="<u2", count=NUM_NODES, offset=5).astype(np.uint16)
             del buf[:FRAME_LEN]
+            after = len(buf)
             st.frames_ok += 1
             last = self._last_seq.get(board_id)
             if last is not None and seq != (last + 1) & 0xFFFF:
                 st.seq_gaps += 1
                 st.last_error = f"board {board_id}: seq jumped from {last} to {seq}"
             self._last_seq[board_id] = seq
-            out.append(TactileFrame(board_id, seq, counts))
+            out.append(TactileFrame(board_id, seq, counts, after))
 
 
 # ---- reader --------------------------------------------------------------------------
@@ -165,8 +172,13 @@ class TactileReading:
     """One frame as the glove source sees it: stamped, raw and (when calibrated) in newtons.
 
     calibrated=False means force_n is all zero and must not be used (no calibration,
-    or the calibration belongs to another glove). t_capture_ns is time.time_ns() when
-    the serial read that completed the frame returned.
+    or the calibration belongs to another glove). t_capture_ns is the frame's own
+    arrival (time.time_ns() scale): when several frames come in one serial read, each
+    is back-dated from the read's return by the bytes that followed it at the line
+    rate and spaced at least one board period apart by their board seq (the period
+    from `frame_rate_hz`, or measured from seq over >= 1 s of arrivals); with no
+    period known yet, never before the previous read returned. Stamps strictly
+    increase. See TactileReader.stamp_frames.
     """
 
     t_capture_ns: int
@@ -222,6 +234,7 @@ class TactileReader:
         reopen_backoff_s: tuple[float, float] = (0.05, 2.0),
         max_pending: int = 4096,
         port_flag: str = "--tactile-port",
+        frame_rate_hz: float | None = None,
     ) -> None:
         self.port_flag = port_flag  # the command-line flag the error hint names
         if isinstance(port, serial.SerialBase):
@@ -244,6 +257,14 @@ class TactileReader:
         self._thread: threading.Thread | None = None
         self._ser: serial.Serial | None = None
         self._mismatch_logged = False
+        # per-frame time stamps: the board's frame period (given, or measured from seq over time), the time the
+        # previous read returned (no frame of a later read arrived before it), the last frame's stamp and seq
+        self.frame_rate_hz = frame_rate_hz
+        self._byte_ns = 10e9 / baud  # 8N1: 10 bits a byte
+        self._t_prev_read = 0
+        self._last_stamp: tuple[int, int] | None = None  # (t_ns, seq)
+        self._rate_anchor: tuple[int, int] | None = None  # (t_ns, frames counted by seq) for the measured rate
+        self._seq_count = 0
 
     # ---- lifecycle ---------------------------------------------------------------------
 
@@ -346,6 +367,9 @@ class TactileReader:
                 with self._cond:
                     self._extra.reconnects += 1
                     self.parser.reset_buffer()
+                    self._rate_anchor = None  # the board may have restarted: measure its rate again
+                    self._last_stamp = None
+                    self._seq_count = 0
                     self._cond.notify_all()
                 log.warning("tactile board: %s reopened", self.port_name)
             try:
@@ -372,12 +396,50 @@ class TactileReader:
                         self._extra.thread_errors += 1
                         self._cond.notify_all()
 
+    def frame_period_ns(self) -> float | None:
+        """The board's frame period: from frame_rate_hz, else measured (board seq over arrival time, >= 1 s)."""
+        if self.frame_rate_hz:
+            return 1e9 / self.frame_rate_hz
+        a = self._rate_anchor
+        if a is None or self._last_stamp is None or self._seq_count - a[1] < 20:
+            return None
+        dt = self._last_stamp[0] - a[0]
+        return dt / (self._seq_count - a[1]) if dt >= 1e9 else None
+
+    def stamp_frames(self, t_read_ns: int, frames: list[TactileFrame]) -> list[int]:
+        """Arrival time of each frame of one read that returned at t_read_ns (see TactileReading)."""
+        if not frames:
+            return []
+        period = self.frame_period_ns()
+        ts = [t_read_ns - int(fr.bytes_after * self._byte_ns) for fr in frames]
+        for i in range(len(frames) - 2, -1, -1):  # back from the newest: at least one period per seq step
+            if period:
+                step = (frames[i + 1].seq - frames[i].seq) & 0xFFFF or 1
+                ts[i] = min(ts[i], ts[i + 1] - int(step * period))
+            ts[i] = min(ts[i], ts[i + 1] - 1)
+        # without a board rate, no frame of this read can have arrived before the previous read returned; with
+        # one, frames the adapter held back (USB latency timer) are dated by seq from the newest, as captured
+        floor = (self._t_prev_read + 1) if not period else 0
+        if self._last_stamp is not None:
+            floor = max(floor, self._last_stamp[0] + 1)
+        for i in range(len(ts)):  # never before the previous read (nor the previous frame): strictly increasing
+            ts[i] = max(ts[i], floor)
+            floor = ts[i] + 1
+        for fr, t in zip(frames, ts):
+            if self._last_stamp is not None:
+                self._seq_count += (fr.seq - self._last_stamp[1]) & 0xFFFF or 1
+            self._last_stamp = (t, fr.seq)
+            if self._rate_anchor is None:
+                self._rate_anchor = (t, self._seq_count)
+        return ts
+
     def _handle(self, data: bytes) -> None:
         t_ns = time.time_ns()
         with self._cond:
             frames = self.parser.feed(data)
-            for fr in frames:
-                self._push(self._reading(t_ns, fr))
+            for fr, t in zip(frames, self.stamp_frames(t_ns, frames)):
+                self._push(self._reading(t, fr))
+            self._t_prev_read = t_ns
             self._cond.notify_all()
 
     def _reading(self, t_ns: int, fr: TactileFrame) -> TactileReading:

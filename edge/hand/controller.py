@@ -29,7 +29,10 @@ state at once and a `watchdog` Event is emitted; it resumes only on data that
 arrived after that. When the loop itself wakes late (the process was not
 scheduled for a while), the inputs that reached the process meanwhile get a
 quarter period to pass its callbacks before they are judged stale. An estop
-applies the safe state and latches. A target that reached the inbox before
+applies the safe state and latches. A fault the device reports (DriverState.fault /
+error, read after every command and every period while idle) applies the safe state at once, emits an
+`error` Event naming the actuators and faults, and latches until a reading newer than the fault shows
+none; then inputs newer than that are needed to resume. A target that reached the inbox before
 the glove sample it was computed from (Inbox.sample_behind) waits for that
 sample, a quarter period at most.
 """
@@ -48,13 +51,14 @@ from typing import Literal, Protocol, get_args
 
 import numpy as np
 
-from edge.hand.driver import STATUS_UNMEASURED, DriverState, HandDriver
+from edge.hand.driver import DriverState, HandDriver
 from edge.hand.mapping import apply_increment, closing_part, hybrid_increment, node_force
 from edge.hand.profile import HandProfile
 from protocol import codec
 from protocol.errors import ConfigError, DecodeError, DriverError
 from protocol.keys import validate_rig
-from protocol.messages import Command, Event, GloveSample, HandState, Message, Target
+from protocol.messages import (STATE_FAULT, STATE_FORCE_MEASURED, STATE_POSITION_MEASURED, STATE_STALE, Command,
+                               Event, GloveSample, HandState, Message, Target)
 from protocol.ratelog import RateLimitedLog
 
 log = logging.getLogger("glh.hand")
@@ -417,8 +421,8 @@ class HandController:
     def measured_force(self, sample: GloveSample, state: DriverState | None) -> np.ndarray:
         """(C,) N: the largest valid pad force of each actuator's nodes, or the driver's reading if higher."""
         f = node_force(self.arrays.gamma_h, sample.force_n, sample.pad_valid)
-        if state is not None and self.uses_driver_force:
-            measured = np.array([s != STATUS_UNMEASURED for s in state.status])
+        if state is not None and self.uses_driver_force:  # read back, and not stale
+            measured = np.array(state.measured()[1]) & ~np.array(state.is_stale())
             f = np.where(measured, np.maximum(f, np.abs(state.force_n)), f)
         return f
 
@@ -457,9 +461,20 @@ class LoopStats:
     safe_entries: int = 0
     latency_ms: list[float] = field(default_factory=list)  # t_capture -> command, per command
     error: str | None = None
+    faults: int = 0  # device-reported faults that latched the safe state
 
 
-Mode = Literal["waiting", "active", "safe", "estop"]
+Mode = Literal["waiting", "active", "safe", "estop", "fault"]
+
+
+def state_flags(state: DriverState, driver_measures_force: bool, faulted: bool) -> tuple[int, ...]:
+    """HandState.flags of one reading: measured / echoed, stale, fault, per actuator."""
+    pos_m, force_m = state.measured()
+    stale = state.is_stale()
+    return tuple((STATE_POSITION_MEASURED if pm else 0) | (STATE_FORCE_MEASURED if fm and driver_measures_force else 0)
+                 | (STATE_STALE if st else 0) | (STATE_FAULT if faulted and (
+                     (i < len(state.fault) and state.fault[i]) or (i < len(state.error) and state.error[i])) else 0)
+                 for i, (pm, fm, st) in enumerate(zip(pos_m, force_m, stale, strict=True)))
 
 
 def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Callable[[Message], None],
@@ -482,14 +497,33 @@ def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Ca
     def event(kind: str, **labels: str) -> None:
         emit(Event(cfg.rig, 0, stamp(), kind, labels={k: str(v) for k, v in labels.items()}))
 
-    def publish_state() -> None:
-        nonlocal state
-        state = driver.read()
-        emit(HandState(cfg.rig, 0, stamp(), state.t_read_ns, name, names, state.position, state.force_n,
-                       state.status, state.error, safe_state=mode in ("safe", "estop", "waiting")))
-        stats.states += 1
+    simulated = driver.simulated
+    t_fault_ns = 0  # wall time of the reading that latched a fault: it clears only on a later, fault-free one
 
-    def go_safe(kind: str, reason: str) -> None:
+    def publish_state() -> list[tuple[str, str]]:
+        """Read the hand, publish its HandState; a device-reported fault -> the safe state at once, latched."""
+        nonlocal state, mode, t_fault_ns, t_safe
+        state = driver.read()
+        faults = state.faults(names)
+        emit(HandState(cfg.rig, 0, stamp(), state.t_read_ns, name, names, state.position, state.force_n,
+                       state.status, state.error, safe_state=mode in ("safe", "estop", "waiting", "fault"),
+                       flags=state_flags(state, driver.measures_force, bool(faults)), simulated=simulated))
+        stats.states += 1
+        if faults and mode not in ("fault", "estop"):
+            what = "; ".join(f"{a}: {f}" for a, f in faults)
+            go_safe("error", f"device fault: {what}"[:250], actuator=",".join(a for a, _ in faults),
+                    fault="; ".join(f for _, f in faults))
+            mode, t_fault_ns = "fault", state.t_read_ns
+            stats.faults += 1
+        elif faults:
+            t_fault_ns = max(t_fault_ns, state.t_read_ns)
+        elif mode == "fault" and state.t_read_ns > t_fault_ns:  # cleared, on data newer than the fault
+            mode, t_safe = "safe", time.monotonic()  # and then resume only on inputs newer than this
+            event("info", reason="device fault cleared; resuming on fresh inputs")
+            log.warning("%s: device fault cleared", cfg.rig)
+        return faults
+
+    def go_safe(kind: str, reason: str, **labels: str) -> None:
         nonlocal mode, t_safe
         driver.safe()
         t_safe = time.monotonic()
@@ -499,7 +533,7 @@ def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Ca
         stats.safe_entries += 1
         emit(Command(cfg.rig, 0, stamp(), time.time_ns(), name, names, ctl.setpoint, p.force_ceiling_n,
                      safe=True, reason=reason))
-        event(kind, reason=reason, safe_state=p.safe_state)
+        event(kind, reason=reason, safe_state=p.safe_state, **labels)
         log.warning("%s: %s -> safe state (%s)", cfg.rig, reason, p.safe_state)
 
     needs_target = cfg.policy == "model"
@@ -547,6 +581,9 @@ def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Ca
                 if mode != "estop":
                     go_safe("estop", estop)
                 continue
+            if mode == "fault":  # latched: read on, until the device reports the fault gone
+                publish_state()
+                continue
             stale = now - t_in > stale_s
             if stale:
                 if mode == "active":
@@ -580,7 +617,7 @@ def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Ca
             emit(Command(cfg.rig, 0, t_capture, t_cmd, name, names, sp, limit, reason=reason))
             stats.commands += 1
             stats.latency_ms.append((t_cmd - t_capture) / 1e6)
-            publish_state()
+            publish_state()  # the replies to this command: a fault in them -> the safe state now
             if cfg.max_commands and stats.commands >= cfg.max_commands:
                 break
     except DriverError as e:

@@ -23,6 +23,7 @@ from protocol.errors import DriverError
 class IdealHandDriver(HandDriver):
     name = "ideal"
     measures_force = False
+    simulation = True
 
     def __init__(self, profile: HandProfile, config: DriverConfig | None = None):
         super().__init__(profile, config)

@@ -1,6 +1,6 @@
 """Inspire RH56 (DFX/BFX) over RS485: framing, register map, and the `inspire` driver.
 
-    glh hand --rig demo --profile inspire-right --driver inspire --port sim://inspire
+    glh hand --rig demo --profile inspire-right --driver inspire --port sim://inspire --simulated
     glh hand --rig lab1 --profile inspire-left --driver inspire --port /dev/ttyUSB0
 
 Frames (verified): request `EB 90 | id | len |
@@ -11,19 +11,32 @@ to the end of data; cs = sum of every byte after the 2-byte header, & 0xFF;
 Angles 0-1000 (1000 = open); FORCE_SET 0-1000 is scaled to the profile's
 force_max_n (inferred). Error bits and status codes (inferred from the
 vendor manual, confirm on hardware) are decoded by `describe_error`.
+
+Request/response matching: a response counts only when its hand id, command
+and register address are the request's and it arrives within `timeout_s` of
+it; anything else (a late answer to an earlier request, garbage, a bad
+checksum) is discarded and counted in `counters`. After a silent window the
+driver waits another `timeout_s` (discarding what comes) before it retries,
+so a late answer can never be taken for the retry's; retries stop at
+`retries` or when the exchange budget (one control period in `glh hand`) is
+spent -> DriverError. Faults: a non-zero ERROR byte or a STATUS code of 5, 6
+or 7 (current protection, locked-rotor stop, fault stop; inferred) is the
+actuator's fault.
 """
 
 from __future__ import annotations
 
 import logging
+import select
 import struct
+import time
 from typing import Any
 
 import numpy as np
 
 from edge.hand.driver import DriverConfig, DriverState, HandDriver
 from edge.hand.profile import HandProfile
-from edge.hand.serial_port import open_serial
+from edge.hand.serial_port import is_simulated, open_serial
 from protocol.errors import DriverError
 
 log = logging.getLogger("glh.hand.inspire")
@@ -102,12 +115,28 @@ def parse_response(raw: bytes, hand_id: int, cmd: int, addr: int) -> bytes:
     return bytes(body[5:])
 
 
+#: STATUS codes that are faults (inferred from the vendor manual)
+FAULT_STATUS: frozenset[int] = frozenset({5, 6, 7})
+
+
 def describe_error(bits: int) -> str:
-    return ", ".join(m for b, m in ERROR_BITS.items() if bits >> b & 1) or "ok"
+    known = [m for b, m in ERROR_BITS.items() if bits >> b & 1]
+    unknown = bits & ~sum(1 << b for b in ERROR_BITS)
+    return ", ".join(known + ([f"undocumented bits {unknown:#x}"] if unknown else [])) or "ok"
+
+
+def describe_fault(error: int, status: int) -> str:
+    """'' when the actuator is fine, else what its ERROR byte and STATUS code say."""
+    parts = []
+    if error:
+        parts.append(f"error {error:#04x} ({describe_error(error)})")
+    if status in FAULT_STATUS:
+        parts.append(f"status {status} ({STATUS_CODES[status]})")
+    return "; ".join(parts)
 
 
 class InspireDriver(HandDriver):
-    """RS485 register access with retries; set-points and read-back in profile order."""
+    """RS485 register access with matched, windowed retries; set-points and read-back in profile order."""
 
     name = "inspire"
 
@@ -120,42 +149,126 @@ class InspireDriver(HandDriver):
         self.slots = np.array(slots)  # (C,) register slot of each actuator
         self.last_force_raw: np.ndarray | None = None
         self.retried = 0  # requests that needed a retry
+        self._buf = bytearray()
+
+    @property
+    def simulated(self) -> bool:  # only ever when asked for by name
+        return is_simulated(self.config.port)
+
+    def describe(self) -> str:
+        return f"inspire hand id {self.config.hand_id} on {self.config.port}" + (" (SIMULATED)" if self.simulated else "")
 
     # ---- transport -------------------------------------------------------------------
-    def _transact(self, request: bytes, cmd: int, addr: int) -> bytes:
+    def _read_some(self, deadline: float) -> bytes:
+        """Bytes that arrive before `deadline` (b'' when none); OSError when the port is gone."""
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return b""
+        try:
+            fd = self.port.fileno()
+        except (AttributeError, OSError, ValueError):
+            fd = None
+        if fd is not None:
+            r, _, _ = select.select([fd], [], [], left)
+            if not r:
+                return b""
+        n = self.port.in_waiting
+        return self.port.read(n or 1)
+
+    def _frames(self):
+        """Complete, checksum-valid response frames in the buffer; garbage before them is dropped and counted."""
+        buf = self._buf
+        while True:
+            i = buf.find(RESPONSE_HEADER)
+            if i < 0:
+                keep = 1 if buf.endswith(RESPONSE_HEADER[:1]) else 0
+                if len(buf) - keep:
+                    self.counters["garbage bytes"] += len(buf) - keep
+                del buf[:len(buf) - keep]
+                return
+            if i:
+                self.counters["garbage bytes"] += i
+                del buf[:i]
+            if len(buf) < 4:
+                return
+            n = 4 + buf[3] + 1
+            if len(buf) < n:
+                return
+            raw = bytes(buf[:n])
+            if checksum(raw[2:-1]) != raw[-1]:
+                self.counters["bad checksum"] += 1
+                del buf[:1]  # resync at the next header
+                continue
+            del buf[:n]
+            yield raw
+
+    def _await(self, cmd: int, addr: int, deadline: float) -> tuple[bytes, int] | None:
+        """The matching response's data and arrival time (ns), or None when the window closed without one."""
+        while True:
+            for raw in self._frames():
+                try:
+                    data = parse_response(raw, self.config.hand_id, cmd, addr)
+                except DriverError:
+                    self.counters["unmatched replies"] += 1  # a late answer to another request: discarded
+                    continue
+                return data, self._t_chunk
+            chunk = self._read_some(deadline)
+            if not chunk:
+                return None
+            self._t_chunk = time.time_ns()
+            self._buf += chunk
+
+    def _discard_until(self, deadline: float) -> None:
+        while chunk := self._read_some(deadline):
+            self._buf += chunk
+        for _ in self._frames():
+            self.counters["late replies"] += 1
+        self._buf.clear()
+
+    def _transact(self, request: bytes, cmd: int, addr: int) -> tuple[bytes, int]:
         cfg = self.config
-        last: Exception | None = None
+        t0 = time.monotonic()
         for attempt in range(cfg.retries + 1):
             try:
-                self.port.reset_input_buffer()
+                if self.port.in_waiting:  # whatever came in between requests is late: discard, count
+                    self._discard_until(time.monotonic())
+                self._buf.clear()
                 self.port.write(request)
-                head = self.port.read(4)
-                if len(head) < 4:
-                    raise DriverError(f"inspire: no answer within {cfg.timeout_s * 1e3:.0f} ms")
-                if head[:2] != RESPONSE_HEADER:
-                    raise DriverError(f"inspire: garbage {head.hex(' ')} instead of a response header")
-                rest = self.port.read(head[3] + 1)
-                data = parse_response(head + rest, cfg.hand_id, cmd, addr)
-                if attempt:
-                    self.retried += 1
-                return data
-            except DriverError as e:
-                last = e
-                log.debug("inspire: attempt %d/%d failed: %s", attempt + 1, cfg.retries + 1, e)
-            except OSError as e:  # serial.SerialException is an OSError
-                last = DriverError(f"inspire: port {cfg.port}: {e}")
-        raise DriverError(f"inspire: {cfg.port}: no valid answer after {cfg.retries + 1} attempts; last: {last}")
+                t_req = time.monotonic()
+                got = self._await(cmd, addr, t_req + cfg.timeout_s)
+                if got is not None:
+                    if attempt:
+                        self.retried += 1
+                        self.counters["retried"] += 1
+                    return got
+                self.counters["timeouts"] += 1
+                log.debug("inspire: attempt %d/%d: no matching answer within %.0f ms", attempt + 1,
+                          cfg.retries + 1, cfg.timeout_s * 1e3)
+                self._discard_until(t_req + 2 * cfg.timeout_s)  # a late answer must not pass for the retry's
+                if attempt == cfg.retries or t_req - t0 + 3 * cfg.timeout_s > cfg.exchange_budget_s:
+                    break  # no retry fits the budget: the retry's window would end after it
+            except OSError as e:  # serial.SerialException is an OSError: the port is gone
+                raise DriverError(f"inspire: port {cfg.port}: {e}") from None
+        c = self.counters
+        raise DriverError(f"inspire: hand id {cfg.hand_id} on {cfg.port}: no valid answer within "
+                          f"{cfg.timeout_s * 1e3:.0f} ms, {attempt + 1} attempts in "
+                          f"{(time.monotonic() - t0) * 1e3:.0f} ms (late {c['late replies']}, "
+                          f"unmatched {c['unmatched replies']}, bad checksum {c['bad checksum']}, "
+                          f"garbage bytes {c['garbage bytes']} so far)")
 
     def read_register(self, name: str, nbytes: int) -> bytes:
+        return self._read_register(name, nbytes)[0]
+
+    def _read_register(self, name: str, nbytes: int) -> tuple[bytes, int]:
         addr = REGISTERS[name]
-        data = self._transact(read_request(self.config.hand_id, addr, nbytes), CMD_READ, addr)
+        data, t = self._transact(read_request(self.config.hand_id, addr, nbytes), CMD_READ, addr)
         if len(data) != nbytes:
             raise DriverError(f"inspire: {name}: asked {nbytes} bytes, got {len(data)}")
-        return data
+        return data, t
 
     def write_register(self, name: str, data: bytes) -> None:
         addr = REGISTERS[name]
-        ack = self._transact(write_request(self.config.hand_id, addr, data), CMD_WRITE, addr)
+        ack, _ = self._transact(write_request(self.config.hand_id, addr, data), CMD_WRITE, addr)
         if ack != b"\x01":
             raise DriverError(f"inspire: write {name} refused (status {ack.hex(' ')})")
 
@@ -169,15 +282,24 @@ class InspireDriver(HandDriver):
     def open(self) -> None:
         if not self.config.port:
             raise DriverError("inspire: no --port given (a serial device, e.g. /dev/ttyUSB0, or sim://inspire)")
-        self.port = open_serial(self.config.port, self.config.baudrate, self.config.timeout_s)
+        self.port, self.sim = open_serial(self.config.port, self.config.baudrate, self.config.timeout_s)
+        if self.sim is not None:
+            self.sim.start_faults(self.config.sim_faults, self.profile)
+        if self.config.options.get("probe"):  # a probe writes nothing: it reports the errors, it does not clear them
+            return
         self.write_register("CLEAR_ERROR", b"\x01")
         speed = int(self.config.options.get("speed", FULL_SCALE))
         self.write_register("SPEED_SET", pack_i16(self._slots_of(np.full(len(self.slots), speed), UNCHANGED)))
 
     def close(self) -> None:
         if self.port is not None:
-            self.port.close()
+            try:
+                self.port.close()
+            except OSError:
+                pass
             self.port = None
+        if self.sim is not None:
+            self.sim.stop()
 
     def send(self, setpoint: np.ndarray, force_limit_n: np.ndarray) -> None:
         sp, fl = self.checked(setpoint, force_limit_n)
@@ -188,15 +310,33 @@ class InspireDriver(HandDriver):
         self.write_register("ANGLE_SET", pack_i16(self._slots_of(np.rint(sp), UNCHANGED)))
 
     def read(self) -> DriverState:
-        angle = unpack_i16(self.read_register("ANGLE_ACT", 2 * N_SLOTS))  # (6,) slot order
+        raw_angle, t_read = self._read_register("ANGLE_ACT", 2 * N_SLOTS)
+        angle = unpack_i16(raw_angle)  # (6,) slot order
         force = unpack_i16(self.read_register("FORCE_ACT", 2 * N_SLOTS))  # (6,) signed raw
         err_status = self.read_register("ERROR", 2 * N_SLOTS)  # ERROR (6 × u8) then STATUS (6 × u8)
         errors, status = err_status[:N_SLOTS], err_status[N_SLOTS:]
         s = self.slots
+        c = len(s)
         force_n = force[s] / FULL_SCALE * self.profile.force_max_n
-        state = DriverState(self.now_ns(), angle[s].astype(np.float64), force_n.astype(np.float64),
-                            tuple(int(status[i]) for i in s), tuple(int(errors[i]) for i in s))
-        for a, e in zip(self.profile.actuators, state.error, strict=True):
-            if e:
-                log.warning("inspire: %s: %s", a.name, describe_error(e))
-        return state
+        faults = tuple(describe_fault(int(errors[i]), int(status[i])) for i in s)
+        return DriverState(t_read, angle[s].astype(np.float64), force_n.astype(np.float64),
+                           tuple(int(status[i]) for i in s), tuple(int(errors[i]) for i in s),
+                           position_measured=(True,) * c, force_measured=(True,) * c, stale=(False,) * c,
+                           fault=faults)
+
+    def probe(self) -> list[tuple[str, str]]:
+        hid = self.read_register("HAND_ID", 1)[0]
+        angle = unpack_i16(self.read_register("ANGLE_ACT", 2 * N_SLOTS))
+        force = unpack_i16(self.read_register("FORCE_ACT", 2 * N_SLOTS))
+        es = self.read_register("ERROR", 2 * N_SLOTS)
+        temp = self.read_register("TEMP", N_SLOTS)
+        slot_names = ("pinky", "ring", "middle", "index", "thumb_bend", "thumb_rotation")
+        return [("device", self.describe()), ("identity", f"Inspire RH56, HAND_ID register = {hid}"),
+                ("firmware", "not in the documented register map"),
+                ("actuators", f"{N_SLOTS} ({', '.join(slot_names)})"),
+                ("angle (1000 = open)", " ".join(str(int(v)) for v in angle)),
+                ("force (raw)", " ".join(str(int(v)) for v in force)),
+                ("status", " ".join(f"{v}:{STATUS_CODES.get(v, '?')}" for v in es[N_SLOTS:])),
+                ("errors", " ".join(f"{v:#04x}" for v in es[:N_SLOTS]) + "  "
+                 + "; ".join(f"{slot_names[i]}: {describe_error(v)}" for i, v in enumerate(es[:N_SLOTS]) if v)),
+                ("temperature (C)", " ".join(str(v) for v in temp))]

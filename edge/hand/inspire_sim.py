@@ -1,7 +1,7 @@
-"""A simulated Inspire RH56 that answers register reads and writes, behind a pyserial-like port.
+"""A simulated Inspire RH56 that answers register reads and writes, served on a pseudo-terminal.
 
-    glh hand --rig demo --profile inspire-right --driver inspire --port sim://inspire
-    python -c "from edge.hand.inspire_sim import SimInspirePort as P; p = P(); p.write(bytes.fromhex('eb9001041 10a060c32'.replace(' ',''))); print(p.read(64).hex(' '))"
+    glh hand --rig demo --profile inspire-right --driver inspire --port sim://inspire --simulated
+    python -c "from edge.hand.inspire_sim import SimInspireHand as H; print(H().feed(bytes.fromhex('eb9001041 10a060c32'.replace(' ',''))).hex(' '))"
 
 `SimInspireHand` keeps the register file (bytes, little-endian, the map of
 edge/hand/inspire.py) and parses request frames byte by byte, resynchronising
@@ -11,18 +11,25 @@ there: closing past it is stopped and the finger's FORCE_ACT rises with
 `stiffness` up to its FORCE_SET threshold, as on the real hand (status 3,
 "force reached"). `faults` is a list of what the next answers do instead of
 being right: "silent", "garbage", "bad_checksum" (tests of retries).
-`SimInspirePort` is the pyserial face: write() feeds the hand, read(n) returns
-what it answered (at once; an empty read stands for a timeout).
+Injected faults (edge/hand/sim_device.py, `--sim-fault`): `delay` (every
+answer late), `mute` (the finger freezes and its ERROR byte shows bit 4,
+"communication fault": our reading of what the hand reports, inferred),
+`status` (the ERROR byte of that finger holds VALUE while the fault lasts),
+`garbage` (every answer corrupted), `unplug` (the pty closes), `clear`.
+`serial_port.open_serial("sim://inspire")` serves it on a pty (`.pty`).
 """  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
 
+import logging
 import struct
-import threading
+import time
 
 import numpy as np
 
 from edge.hand import inspire as ins
+
+log = logging.getLogger("glh.hand.sim")
 
 REGISTER_BYTES = 2048
 
@@ -35,7 +42,13 @@ class SimInspireHand:
         self.stiffness = stiffness  # FORCE_ACT units per angle unit past contact
         self.contact: list[int | None] = [None] * ins.N_SLOTS
         self.faults: list[str] = []
+        self.mute: set[int] = set()  # frozen slots (flagged in ERROR bit 4)
+        self.error_hold: dict[int, int] = {}  # slot -> ERROR bits held while the injected fault lasts
+        self.garbage_all = False
+        self.pty = None  # the PtyDevice serving this hand (serial_port.open_serial)
+        self._schedule = None
         self.requests: list[bytes] = []  # every complete request received
+        self.last_write: tuple[float, list[int]] | None = None  # (wall time, ANGLE_SET values) of the last write
         self.bad_frames = 0
         self._buf = bytearray()
         self._set("ANGLE_SET", [1000] * 6)
@@ -43,6 +56,8 @@ class SimInspireHand:
         self._set("FORCE_SET", [1000] * 6)
         self._set("SPEED_SET", [1000] * 6)
         struct.pack_into("<H", self.regs, ins.REGISTERS["HAND_ID"], hand_id)
+        a = ins.REGISTERS["TEMP"]
+        self.regs[a:a + ins.N_SLOTS] = bytes([31] * ins.N_SLOTS)  # deg C, a hand at rest
 
     # ---- registers -------------------------------------------------------------------
     def _set(self, name: str, values: list[int]) -> None:
@@ -55,11 +70,50 @@ class SimInspireHand:
     def set_error(self, slot: int, bits: int) -> None:
         self.regs[ins.REGISTERS["ERROR"] + slot] = bits
 
+    # ---- fault injection -------------------------------------------------------------
+    def start_faults(self, specs, profile) -> None:
+        from edge.hand.sim_device import FaultSchedule, resolve_actuator
+
+        self._schedule = FaultSchedule(tuple(specs), lambda a: resolve_actuator(profile, a))
+        self._schedule.start(self)
+
+    def inject(self, fault, slot: int | None) -> None:
+        k = fault.kind
+        if k == "delay":
+            self.pty.delay_s = float(fault.value)
+        elif k == "mute":
+            self.mute.add(slot)
+        elif k == "status":
+            self.error_hold[slot] = int(fault.value)
+        elif k == "garbage":
+            self.garbage_all = True
+        elif k == "unplug":
+            self.pty.unplug()
+        elif k == "clear":
+            self.mute.clear()
+            self.error_hold.clear()
+            self.garbage_all = False
+            if self.pty is not None:
+                self.pty.delay_s = 0.0
+
+    def stop(self) -> None:
+        if self._schedule is not None:
+            self._schedule.stop()
+        if self.pty is not None:
+            self.pty.stop()
+        if self.last_write is not None:
+            t, v = self.last_write
+            log.info("simulated inspire: stopped; last ANGLE_SET %s (slot order, 1000 = open), written %.3f s "
+                     "before the port closed; %d requests", " ".join(map(str, v)), time.time() - t, len(self.requests))
+
     def _physics(self) -> None:
         target, act = self.get("ANGLE_SET"), self.get("ANGLE_ACT")
         limit = self.get("FORCE_SET")
         new, force, status = act.copy(), np.zeros(ins.N_SLOTS, np.int64), np.zeros(ins.N_SLOTS, np.int64)
         for i in range(ins.N_SLOTS):
+            if i in self.mute:  # a silent finger: it does not move, the hand flags it
+                new[i] = act[i]
+                continue
             goal = act[i] if target[i] == ins.UNCHANGED else target[i]
             step = int(np.clip(goal - act[i], -self.step_per_request, self.step_per_request))
             pos = act[i] + step
@@ -75,6 +129,11 @@ class SimInspireHand:
         self._set("FORCE_ACT", [int(v) for v in force])
         a = ins.REGISTERS["STATUS"]
         self.regs[a:a + ins.N_SLOTS] = bytes(int(s) for s in status)
+        e = ins.REGISTERS["ERROR"]
+        for i in self.mute:
+            self.regs[e + i] |= 0x10
+        for i, bits in self.error_hold.items():
+            self.regs[e + i] |= bits & 0xFF
 
     # ---- framing ---------------------------------------------------------------------
     def feed(self, data: bytes) -> bytes:
@@ -106,6 +165,8 @@ class SimInspireHand:
         (addr,) = struct.unpack("<H", req[5:7])
         data = req[7:-1]
         if cmd == ins.CMD_WRITE:
+            if addr == ins.REGISTERS["ANGLE_SET"]:
+                self.last_write = (time.time(), list(ins.unpack_i16(data, signed=False)))
             if addr == ins.REGISTERS["CLEAR_ERROR"]:
                 a = ins.REGISTERS["ERROR"]
                 self.regs[a:a + ins.N_SLOTS] = bytes(ins.N_SLOTS)
@@ -125,55 +186,12 @@ class SimInspireHand:
         return self._fault(reply)
 
     def _fault(self, reply: bytes) -> bytes:
-        if not self.faults:
+        if not self.faults and not self.garbage_all:
             return reply
-        fault = self.faults.pop(0)
+        fault = self.faults.pop(0) if self.faults else "garbage"
         table = {
             "silent": b"",
             "garbage": bytes((reply[i] * 37 + 11) & 0xFF for i in range(len(reply))),
             "bad_checksum": reply[:-1] + bytes(((reply[-1] + 1) & 0xFF,)),
         }
         return table[fault]
-
-
-class SimInspirePort:
-    """The pyserial face of a SimInspireHand (read/write/reset_input_buffer/close/in_waiting)."""
-
-    def __init__(self, hand: SimInspireHand | None = None, timeout: float = 0.05):
-        self.hand = hand or SimInspireHand()
-        self.timeout = timeout
-        self.is_open = True
-        self._out = bytearray()
-        self._lock = threading.Lock()
-        self.written = bytearray()  # every byte the host wrote
-
-    def write(self, data: bytes) -> int:
-        with self._lock:
-            if not self.is_open:
-                raise OSError("port is closed")
-            self.written += data
-            self._out += self.hand.feed(bytes(data))
-            return len(data)
-
-    def read(self, n: int = 1) -> bytes:
-        with self._lock:
-            chunk = bytes(self._out[:n])
-            del self._out[:n]
-            return chunk
-
-    @property
-    def in_waiting(self) -> int:
-        return len(self._out)
-
-    def reset_input_buffer(self) -> None:
-        with self._lock:
-            self._out.clear()
-
-    def flush(self) -> None:
-        pass
-
-    def close(self) -> None:
-        self.is_open = False
-
-    def __repr__(self) -> str:
-        return f"SimInspirePort(hand_id={self.hand.hand_id})"

@@ -1,10 +1,12 @@
 """Open a serial port by device path, pyserial URL, or the shipped simulated devices.
 
-    python -c "from edge.hand.serial_port import open_serial; p = open_serial('sim://inspire'); print(p)"
+    python -c "from edge.hand.serial_port import open_serial; p, sim = open_serial('sim://inspire'); print(p.port, sim)"
 
-`sim://inspire` and `sim://ti5` open an in-process simulated hand that answers
-like the device (edge/hand/inspire_sim.py, edge/hand/ti5_sim.py); anything
-else goes to `serial.serial_for_url` (`/dev/ttyUSB0`, `loop://`, `rfc2217://…`).
+`sim://inspire` and `sim://ti5` start the shipped simulated hand (edge/hand/inspire_sim.py,
+edge/hand/ti5_sim.py) on a pseudo-terminal in this process (edge/hand/sim_device.py) and open its
+slave side with pyserial, so the driver's real serial code runs; anything else goes to
+`serial.serial_for_url` (`/dev/ttyUSB0`, `loop://`, `rfc2217://…`). A simulated device is only ever
+started by a `sim://` URL: a real path never falls back to a simulation.
 """
 
 from __future__ import annotations
@@ -14,25 +16,40 @@ from typing import Any
 
 from protocol.errors import DriverError
 
-#: sim URL -> "module:Class" of a pyserial-like port
+#: sim URL -> "module:Class" of the simulated hand (a byte device with feed(); served on a pty)
 SIM_PORTS: dict[str, str] = {
-    "sim://inspire": "edge.hand.inspire_sim:SimInspirePort",
-    "sim://ti5": "edge.hand.ti5_sim:SimTi5Port",
+    "sim://inspire": "edge.hand.inspire_sim:SimInspireHand",
+    "sim://ti5": "edge.hand.ti5_sim:SimTi5Hand",
 }
 
 
-def open_serial(url: str, baudrate: int = 115200, timeout_s: float = 0.05) -> Any:
-    """A pyserial-like object with read/write/reset_input_buffer/close; DriverError names the port."""
-    if url.startswith("sim://"):
+def is_simulated(url: str | None) -> bool:
+    return bool(url) and str(url).startswith("sim://")
+
+
+def open_serial(url: str, baudrate: int = 115200, timeout_s: float = 0.05) -> tuple[Any, Any]:
+    """(pyserial port, the simulated hand or None); DriverError names the port."""
+    sim = None
+    path = url
+    if is_simulated(url):
         if url not in SIM_PORTS:
             raise DriverError(f"unknown simulated port {url!r}; known: {', '.join(SIM_PORTS)}")
+        from edge.hand.sim_device import PtyDevice
+
         module, _, cls = SIM_PORTS[url].partition(":")
-        return getattr(importlib.import_module(module), cls)(timeout=timeout_s)
+        sim = getattr(importlib.import_module(module), cls)()
+        sim.pty = PtyDevice(sim, url.removeprefix("sim://")).start()
+        path = sim.pty.path
     try:
         import serial
     except ImportError as e:  # pragma: no cover - pyserial is a dependency
         raise DriverError(f"pyserial is not installed ({e})") from None
     try:
-        return serial.serial_for_url(url, baudrate=baudrate, bytesize=8, parity="N", stopbits=1, timeout=timeout_s)
+        port = serial.serial_for_url(path, baudrate=baudrate, bytesize=8, parity="N", stopbits=1, timeout=timeout_s,
+                                     write_timeout=max(timeout_s, 0.05))
     except (serial.SerialException, ValueError) as e:
-        raise DriverError(f"cannot open serial port {url!r}: {e}") from None
+        if sim is not None:
+            sim.pty.stop()
+        raise DriverError(f"cannot open serial port {url!r}: {e}; check the path, its permissions (dialout group) "
+                          f"and the cable") from None
+    return port, sim

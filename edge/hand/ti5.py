@@ -1,25 +1,29 @@
 """Ti5 hand over RS485 batch frames (pyserial): framing and the `ti5` driver.
 
-    glh hand --rig demo --profile ti5-right --driver ti5 --port sim://ti5
+    glh hand --rig demo --profile ti5-right --driver ti5 --port sim://ti5 --simulated
     glh hand --rig lab3 --profile ti5-right-no-pinky --driver ti5 --port /dev/ttyUSB1
 
 Frames (from the vendor's ROS SDK, details inferred):
 18 bytes `FF FF | 03 | mode | … | FF FF`, no checksum; batch mode 0xA3 carries
 6 × (angle byte, 00). The batch frame has no force limit and the hand sends
 no reply, so the driver is open loop: read() reports the last set-points with
-status STATUS_UNMEASURED and 0 N, and the controller enforces the force
-ceiling from the glove's pads alone.
+status STATUS_UNMEASURED and 0 N, flagged as echoed (position_measured and
+force_measured False; stale once the last write is older than stale_after_s),
+and the controller enforces the force ceiling from the glove's pads alone.
+Faults it can see: a write that fails or is short (retried, then DriverError);
+bytes from a hand that should never answer are discarded and counted.
 """
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
 
 from edge.hand.driver import STATUS_UNMEASURED, DriverConfig, DriverState, HandDriver
 from edge.hand.profile import HandProfile
-from edge.hand.serial_port import open_serial
+from edge.hand.serial_port import is_simulated, open_serial
 from protocol.errors import DriverError
 
 SYNC = b"\xff\xff"
@@ -55,35 +59,76 @@ class Ti5Driver(HandDriver):
             raise DriverError(f"ti5: profile {profile.name} has driver_index outside 0..{N_SLOTS - 1}")
         self.port: Any = None
         self.angles = [0] * N_SLOTS
+        self.t_write_ns = 0  # when the last frame was written
+
+    @property
+    def simulated(self) -> bool:  # only ever when asked for by name
+        return is_simulated(self.config.port)
+
+    def describe(self) -> str:
+        return f"ti5 on {self.config.port}" + (" (SIMULATED)" if self.simulated else "")
 
     def open(self) -> None:
         if not self.config.port:
             raise DriverError("ti5: no --port given (a serial device, e.g. /dev/ttyUSB1, or sim://ti5)")
-        self.port = open_serial(self.config.port, self.config.baudrate, self.config.timeout_s)
+        self.port, self.sim = open_serial(self.config.port, self.config.baudrate, self.config.timeout_s)
+        if self.sim is not None:
+            self.sim.start_faults(self.config.sim_faults, self.profile)
         for s, a in zip(self.slots, self.profile.actuators, strict=True):
             self.angles[s] = int(round(a.open_position))
 
     def close(self) -> None:
         if self.port is not None:
-            self.port.close()
+            try:
+                self.port.close()
+            except OSError:
+                pass
             self.port = None
+        if self.sim is not None:
+            self.sim.stop()
+
+    def _drain(self) -> None:
+        """A batch-mode hand never answers: whatever it sent is discarded and counted."""
+        try:
+            n = self.port.in_waiting
+            if n:
+                self.counters["unexpected bytes"] += len(self.port.read(n))
+        except OSError:
+            pass  # the write below reports a lost port
 
     def send(self, setpoint: np.ndarray, force_limit_n: np.ndarray) -> None:
         sp, _ = self.checked(setpoint, force_limit_n)
         for s, v in zip(self.slots, np.rint(sp).clip(0, 255), strict=True):
             self.angles[s] = int(v)
         frame = batch_frame(self.angles)
+        self._drain()
         last: Exception | None = None
-        for _ in range(self.config.retries + 1):
+        for attempt in range(self.config.retries + 1):
             try:
                 if self.port.write(frame) == FRAME_LEN:
+                    self.port.flush()
+                    self.t_write_ns = self.now_ns()
+                    if attempt:
+                        self.counters["retried"] += 1
                     return
                 last = DriverError("short write")
             except OSError as e:
                 last = e
+            self.counters["write failures"] += 1
         raise DriverError(f"ti5: {self.config.port}: write failed after {self.config.retries + 1} attempts: {last}")
 
     def read(self) -> DriverState:
         c = self.profile.num_actuators
         pos = np.array([self.angles[s] for s in self.slots], float)
-        return DriverState(self.now_ns(), pos, np.zeros(c), (STATUS_UNMEASURED,) * c, (0,) * c)
+        stale = self.now_ns() - self.t_write_ns > self.config.stale_s * 1e9
+        return DriverState(self.t_write_ns, pos, np.zeros(c), (STATUS_UNMEASURED,) * c, (0,) * c,
+                           position_measured=(False,) * c, force_measured=(False,) * c, stale=(stale,) * c,
+                           fault=("",) * c)
+
+    def probe(self) -> list[tuple[str, str]]:
+        return [("device", self.describe() + ": port opened"),
+                ("identity", "not in the protocol (batch mode 0xA3 frames get no reply)"),
+                ("firmware", "not in the protocol"),
+                ("actuators", f"{N_SLOTS} slots"),
+                ("positions", "not readable (open loop); nothing was sent, so the hand did not move"),
+                ("status", "not in the protocol")]

@@ -32,6 +32,7 @@ from protocol.topology import FINGERS, NODE_INDEX
 class SimHandDriver(HandDriver):
     name = "sim"
     measures_force = True
+    simulation = True
 
     def __init__(self, profile, config=None):
         super().__init__(profile, config)

@@ -8,7 +8,7 @@ import pytest
 
 from edge.hand import inspire, ruiyan, ti5
 from edge.hand.driver import DRIVERS, STATUS_UNMEASURED, DriverConfig, driver_class, make_driver
-from edge.hand.inspire_sim import SimInspirePort
+from edge.hand.inspire_sim import SimInspireHand
 from edge.hand.profile import load_profile
 from protocol.errors import ConfigError, DriverError
 
@@ -54,7 +54,7 @@ def test_inspire_driver_writes_slots_in_register_order_and_reads_back():
     with _inspire() as d:
         sp = np.array([900, 800, 700, 600, 500, 400.0])  # thumb_rotation, thumb_bend, index, middle, ring, pinky
         d.send(sp, np.full(6, 5.0))
-        hand = d.port.hand
+        hand = d.sim
         # slot order 0 pinky .. 5 thumb rotation
         assert hand.get("ANGLE_SET").tolist() == [400, 500, 600, 700, 800, 900]
         assert hand.get("FORCE_SET").tolist() == [500] * 6  # 5 N of 10 N full scale
@@ -69,24 +69,24 @@ def test_inspire_driver_writes_slots_in_register_order_and_reads_back():
 def test_inspire_setpoints_are_clamped_by_the_driver():
     with _inspire() as d:
         d.send(np.full(6, 5000.0), np.full(6, 99.0))
-        assert d.port.hand.get("ANGLE_SET").tolist() == [1000] * 6
-        assert d.port.hand.get("FORCE_SET").tolist() == [600] * 6  # ceiling 6 N
+        assert d.sim.get("ANGLE_SET").tolist() == [1000] * 6
+        assert d.sim.get("FORCE_SET").tolist() == [600] * 6  # ceiling 6 N
 
 
 @pytest.mark.parametrize("fault", ["silent", "garbage", "bad_checksum"])
 def test_inspire_retries_then_recovers(fault):
     with _inspire() as d:
-        d.port.hand.faults = [fault, fault]
+        d.sim.faults = [fault, fault]
         d.read()
         assert d.retried >= 1
 
 
 def test_inspire_gives_up_with_a_clear_error():
     with _inspire(retries=2) as d:
-        d.port.hand.faults = ["garbage"] * 50
-        with pytest.raises(DriverError, match=r"no valid answer after 3 attempts"):
+        d.sim.faults = ["garbage"] * 50
+        with pytest.raises(DriverError, match=r"no valid answer within 50 ms, 3 attempts"):
             d.read()
-        d.port.hand.faults = []
+        d.sim.faults = []
 
 
 def test_inspire_needs_a_port():
@@ -115,7 +115,7 @@ def test_ruiyan_over_python_can_virtual():
     p = load_profile("ry-h1-left")
     channel = f"t-{time.monotonic_ns()}"
     with can.Bus(interface="virtual", channel=channel) as sniffer:
-        with make_driver("ruiyan", p, DriverConfig(can_channel=channel)) as d:
+        with make_driver("ruiyan", p, DriverConfig(can_interface="virtual", can_channel=channel)) as d:
             d.send(np.array([100, 200, 300, 400, 500, 600.0]), np.full(6, 7.5))
             st = d.read()
             assert st.position.tolist() == [100, 200, 300, 400, 500, 600]
@@ -129,9 +129,10 @@ def test_ruiyan_over_python_can_virtual():
 
 def test_ruiyan_silent_motor_is_a_clear_error():
     p = load_profile("ry-h1-left")
-    with make_driver("ruiyan", p, DriverConfig(can_channel=f"t-{time.monotonic_ns()}", timeout_s=0.01)) as d:
+    with make_driver("ruiyan", p, DriverConfig(can_interface="virtual", can_channel=f"t-{time.monotonic_ns()}",
+                                                     timeout_s=0.01)) as d:
         d.sim.silent = {5}
-        with pytest.raises(DriverError, match=r"motors \[5\] did not answer"):
+        with pytest.raises(DriverError, match=r"motor 5 \(no reply\)"):
             d.send(np.zeros(6), np.zeros(6))
         d.sim.silent = set()
 
@@ -148,11 +149,15 @@ def test_ti5_driver_through_the_simulated_port():
     with make_driver("ti5", p, DriverConfig(port="sim://ti5")) as d:
         d.port.write(b"\x00\x17garbage")
         d.send(np.array([10, 20, 30, 40, 50, 60.0]), np.zeros(6))
-        hand = d.port.hand
+        hand = d.sim
+        assert hand.wait_frames(1)
         assert hand.angles == [10, 20, 30, 40, 50, 60]
         assert hand.bad_frames >= 1
         st = d.read()
         assert st.status == (STATUS_UNMEASURED,) * 6
+        assert st.position_measured == (False,) * 6 and st.force_measured == (False,) * 6  # echoed set-points
+        n = len(hand.frames)
+    assert hand.wait_frames(n + 1)
     assert hand.angles == [0] * 6  # safe state: open
 
 
@@ -169,7 +174,5 @@ def test_registry_is_lazy_and_complete():
         assert driver_class(name).name == name
 
 
-def test_sim_port_is_pyserial_like():
-    port = SimInspirePort()
-    port.write(H("EB 90 01 04 11 0A 06 0C 32"))
-    assert port.read(64)[:2] == H("90 EB")
+def test_sim_hand_answers_the_worked_read_frame():
+    assert SimInspireHand().feed(H("EB 90 01 04 11 0A 06 0C 32"))[:2] == H("90 EB")

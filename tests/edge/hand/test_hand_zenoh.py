@@ -90,7 +90,7 @@ def test_cli_help_profiles_and_check():
 
 def test_cli_runs_the_simulated_inspire_and_leaves_it_safe():
     proc = glh("hand", "--rig", unique_rig(), "--profile", "inspire-right", "--port", "sim://inspire",
-               "--duration", "0.5", "--no-multicast", "--listen", f"tcp/127.0.0.1:{free_port()}",
+               "--simulated", "--duration", "0.5", "--no-multicast", "--listen", f"tcp/127.0.0.1:{free_port()}",
                "--connect", f"tcp/127.0.0.1:{free_port()}")
     _, err = stop(proc, timeout=30)
     assert proc.returncode == 0, err
