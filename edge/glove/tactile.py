@@ -425,7 +425,7 @@ class TactileReader:
         for i in range(len(ts)):  # never before the previous read (nor the previous frame): strictly increasing
             ts[i] = max(ts[i], floor)
             floor = ts[i] + 1
-        for fr, t in zip(frames, ts):
+        for fr, t in zip(frames, ts, strict=True):
             if self._last_stamp is not None:
                 self._seq_count += (fr.seq - self._last_stamp[1]) & 0xFFFF or 1
             self._last_stamp = (t, fr.seq)
@@ -437,7 +437,7 @@ class TactileReader:
         t_ns = time.time_ns()
         with self._cond:
             frames = self.parser.feed(data)
-            for fr, t in zip(frames, self.stamp_frames(t_ns, frames)):
+            for fr, t in zip(frames, self.stamp_frames(t_ns, frames), strict=True):
                 self._push(self._reading(t, fr))
             self._t_prev_read = t_ns
             self._cond.notify_all()

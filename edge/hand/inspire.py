@@ -150,13 +150,15 @@ class InspireDriver(HandDriver):
         self.last_force_raw: np.ndarray | None = None
         self.retried = 0  # requests that needed a retry
         self._buf = bytearray()
+        self._t_chunk = 0  # time.time_ns() when the last chunk arrived
 
     @property
     def simulated(self) -> bool:  # only ever when asked for by name
         return is_simulated(self.config.port)
 
     def describe(self) -> str:
-        return f"inspire hand id {self.config.hand_id} on {self.config.port}" + (" (SIMULATED)" if self.simulated else "")
+        sim = " (SIMULATED)" if self.simulated else ""
+        return f"inspire hand id {self.config.hand_id} on {self.config.port}{sim}"
 
     # ---- transport -------------------------------------------------------------------
     def _read_some(self, deadline: float) -> bytes:

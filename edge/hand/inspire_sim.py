@@ -24,6 +24,7 @@ from __future__ import annotations
 import logging
 import struct
 import time
+from typing import Any
 
 import numpy as np
 
@@ -45,8 +46,8 @@ class SimInspireHand:
         self.mute: set[int] = set()  # frozen slots (flagged in ERROR bit 4)
         self.error_hold: dict[int, int] = {}  # slot -> ERROR bits held while the injected fault lasts
         self.garbage_all = False
-        self.pty = None  # the PtyDevice serving this hand (serial_port.open_serial)
-        self._schedule = None
+        self.pty: Any = None  # the PtyDevice serving this hand (serial_port.open_serial)
+        self._schedule: Any = None
         self.requests: list[bytes] = []  # every complete request received
         self.last_write: tuple[float, list[int]] | None = None  # (wall time, ANGLE_SET values) of the last write
         self.bad_frames = 0
@@ -77,7 +78,7 @@ class SimInspireHand:
         self._schedule = FaultSchedule(tuple(specs), lambda a: resolve_actuator(profile, a))
         self._schedule.start(self)
 
-    def inject(self, fault, slot: int | None) -> None:
+    def inject(self, fault: Any, slot: Any) -> None:
         k = fault.kind
         if k == "delay":
             self.pty.delay_s = float(fault.value)

@@ -304,7 +304,7 @@ class RuiyanDriver(HandDriver):
             target = p.open_position
         else:
             target = np.array([self.replies[m][0].position if m in self.replies else o
-                               for m, o in zip(self.ids, p.open_position)], float)
+                               for m, o in zip(self.ids, p.open_position, strict=True)], float)
         sp = p.clamp(np.asarray(target, np.float64))
         self.last_setpoint = sp
         try:  # one exchange to every motor: each one that still answers is safe within one budget

@@ -25,6 +25,7 @@ import logging
 import struct
 import threading
 import time
+from typing import Any
 
 import numpy as np
 
@@ -55,8 +56,8 @@ class SimRuiyanHand:
         self._last_due = 0.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._schedule = None
-        self.bus = None
+        self._schedule: Any = None
+        self.bus: Any = None
 
     def start(self) -> SimRuiyanHand:
         import can
@@ -102,7 +103,7 @@ class SimRuiyanHand:
         self._schedule = FaultSchedule(tuple(specs), lambda a: resolve_actuator(profile, a))
         self._schedule.start(self)
 
-    def inject(self, fault, motor: int | None) -> None:
+    def inject(self, fault: Any, motor: Any) -> None:
         k = fault.kind
         if k == "delay":
             self.delay_s = float(fault.value)

@@ -33,7 +33,8 @@ import threading
 import time
 import tty
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Protocol
+from collections.abc import Callable
 
 from protocol.errors import ConfigError
 

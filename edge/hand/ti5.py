@@ -16,7 +16,6 @@ bytes from a hand that should never answer are discarded and counted.
 
 from __future__ import annotations
 
-import time
 from typing import Any
 
 import numpy as np

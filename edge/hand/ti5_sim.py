@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from typing import Any
 
 from edge.hand import ti5
 from protocol.errors import DriverError
@@ -30,8 +31,8 @@ class SimTi5Hand:
         self.bad_frames = 0
         self.mute: set[int] = set()
         self.noise = False
-        self.pty = None  # the PtyDevice serving this hand (serial_port.open_serial)
-        self._schedule = None
+        self.pty: Any = None  # the PtyDevice serving this hand (serial_port.open_serial)
+        self._schedule: Any = None
         self.t_last = 0.0
         self._buf = bytearray()
         self._cond = threading.Condition()
@@ -82,7 +83,7 @@ class SimTi5Hand:
         self._schedule = FaultSchedule(tuple(specs), lambda a: resolve_actuator(profile, a))
         self._schedule.start(self)
 
-    def inject(self, fault, slot: int | None) -> None:
+    def inject(self, fault: Any, slot: Any) -> None:
         if fault.kind == "mute":
             self.mute.add(slot)
         elif fault.kind == "garbage":

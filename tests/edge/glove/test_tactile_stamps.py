@@ -29,7 +29,7 @@ def test_frames_of_one_chunk_get_their_own_times_by_line_rate_and_board_rate():
     t_read = 2_000_000_000
     ts = r.stamp_frames(t_read, frames)
     assert ts[-1] == t_read  # the newest frame ended the chunk: it arrived when the read returned
-    gaps = [b - a for a, b in zip(ts, ts[1:])]
+    gaps = [b - a for a, b in zip(ts[:-1], ts[1:], strict=True)]
     assert all(g == 5_000_000 for g in gaps), gaps  # 200 Hz board: 5 ms per seq step, not one shared time
     # a seq gap (a lost frame) spaces its neighbours by two periods
     frames = TactileStreamParser().feed(encode_frame(3, 20, COUNTS) + encode_frame(3, 22, COUNTS))
@@ -63,6 +63,6 @@ def test_a_burst_over_a_pty_is_stamped_frame_by_frame():
     assert len(set(ts)) == len(ts) and ts == sorted(ts)
     assert ts[-1] <= t_after
     # frames that came in the same read are 4 ms (one 250 Hz period) apart, not stamped alike
-    same_read = [b - a for a, b in zip(ts, ts[1:]) if b - a < 3_000_000]
-    assert not same_read, [b - a for a, b in zip(ts, ts[1:])]
+    same_read = [b - a for a, b in zip(ts[:-1], ts[1:], strict=True) if b - a < 3_000_000]
+    assert not same_read, [b - a for a, b in zip(ts[:-1], ts[1:], strict=True)]
     assert ts[0] >= t_before - 8 * 4_000_000  # no earlier than the burst can have started

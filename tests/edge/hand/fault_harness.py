@@ -148,7 +148,8 @@ def main() -> None:
             note = (f"fatal: {o.error[:70]}" if o.error else f"{closing} non-safe commands after it")
             if o.unreached:
                 note += f"; safe state not confirmed by {', '.join(o.unreached)[:60]}"
-            print(f"{d:<8} {name:<14} {'-' if t is None else f'{t * 1e3:.0f} ms':>9}  {evs:<40} {o.exit_code:>4}  {note}")
+            ts = "-" if t is None else f"{t * 1e3:.0f} ms"
+            print(f"{d:<8} {name:<14} {ts:>9}  {evs:<40} {o.exit_code:>4}  {note}")
 
 
 if __name__ == "__main__":

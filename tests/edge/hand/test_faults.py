@@ -237,7 +237,7 @@ def test_cli_bad_driver_arguments_are_one_line(args, msg):
     proc = glh("hand", "--rig", unique_rig(), *args, "--duration", "0.2", "--no-multicast")
     _, err = stop(proc, 20)
     assert proc.returncode == 2 and msg in err and "Traceback" not in err, err
-    assert len([l for l in err.splitlines() if l.startswith("glh hand:")]) == 1
+    assert len([line for line in err.splitlines() if line.startswith("glh hand:")]) == 1
 
 
 @pytest.mark.parametrize("args,expect", [

@@ -32,7 +32,8 @@ def test_signal_leaves_the_hand_safe(signum):
             alive = threading.Event()
             session.liveliness().declare_subscriber(keys.alive(rig, "hand"), lambda s: alive.set())
             hand = glh("hand", "--rig", rig, "--profile", "inspire-right", "--driver", "inspire",
-                       "--port", "sim://inspire", "--simulated", "--mode", "client", "--connect", endpoint, "--no-multicast")
+                       "--port", "sim://inspire", "--simulated", "--mode", "client", "--connect", endpoint,
+                       "--no-multicast")
             try:
                 assert alive.wait(30), "the hand-controller never came up"
                 hand.send_signal(signum)
