@@ -20,7 +20,9 @@ asked (0x100 + id) with the request's command byte, within `timeout_s` of
 the request; any other frame (a late reply of an earlier exchange, another
 command's reply, a malformed one) is discarded and counted in `counters`.
 After a silent window the driver waits another `timeout_s` (discarding what
-comes) before it asks again, so a late reply never passes for the retry's;
+comes) before it asks again, so a reply up to two windows late never passes
+for the retry's (one later still cannot be told apart: the protocol has no
+sequence number; data accepted on a retry is flagged stale);
 it retries at most `retries` times and within the exchange budget (one
 control period in `glh hand`), then raises DriverError naming the motors.
 `t_read_ns` is the arrival time of the oldest reply read() reports; read()
@@ -115,6 +117,7 @@ class RuiyanDriver(HandDriver):
                               f"{MOTOR_IDS.start}..{MOTOR_IDS.stop - 1} (got {self.ids})")
         self.bus: Any = None
         self.replies: dict[int, tuple[Reply, int]] = {}  # motor id -> (newest matched reply, arrival ns)
+        self.maybe_late: set[int] = set()  # motors whose newest reply came on a retry (see _try_exchange)
         self.retried = 0
 
     @property
@@ -235,6 +238,12 @@ class RuiyanDriver(HandDriver):
                 if r.motor_id in pending and r.cmd == cmd_of[r.motor_id]:
                     self.replies[r.motor_id] = (r, t_ns)
                     del pending[r.motor_id]
+                    # on a retry it may be the earlier attempt's reply, later than two windows (the protocol has
+                    # no sequence number to tell): its data is flagged stale until a first-attempt reply
+                    if attempt:
+                        self.maybe_late.add(r.motor_id)
+                    else:
+                        self.maybe_late.discard(r.motor_id)
                 elif r.motor_id in self.ids:
                     wrong[r.motor_id] = r.cmd
                     self.counters["unmatched replies"] += 1  # another command's (late) reply, or a duplicate
@@ -285,7 +294,7 @@ class RuiyanDriver(HandDriver):
         status = tuple(r.status for r in rs)
         return DriverState(t_read, np.array([r.position for r in rs], float), force, status,
                            tuple(int(s & ERROR_MASK) for s in status), position_measured=(True,) * c,
-                           force_measured=(True,) * c, stale=(False,) * c,
+                           force_measured=(True,) * c, stale=tuple(m in self.maybe_late for m in self.ids),
                            fault=tuple(describe_status(s) for s in status))
 
     def safe(self) -> None:

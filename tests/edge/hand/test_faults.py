@@ -24,7 +24,7 @@ pytest.importorskip("can")
 
 
 def _ruiyan(**kw):
-    kw.setdefault("timeout_s", 0.02)
+    kw.setdefault("timeout_s", 0.05)  # generous: a loaded CI host must not turn scheduling into faults
     return make_driver("ruiyan", load_profile("ry-h1-left"),
                        DriverConfig(can_interface="virtual", can_channel=f"t-{uuid.uuid4().hex[:8]}", **kw))
 
@@ -32,10 +32,10 @@ def _ruiyan(**kw):
 # ---- reply matching ------------------------------------------------------------------------
 
 def test_ruiyan_late_replies_never_answer_a_later_request():
-    """Every reply 30 ms late, window 20 ms: nothing is accepted (no exchange runs one behind), the late
+    """Every reply 70 ms late, window 50 ms: nothing is accepted (no exchange runs one behind), the late
     replies are counted, and the error says they came after the window."""
-    with _ruiyan(retries=2, budget_s=1.0) as d:
-        d.sim.delay_s = 0.03
+    with _ruiyan(retries=2, budget_s=2.0) as d:
+        d.sim.delay_s = 0.07
         with pytest.raises(DriverError, match="came later than the window"):
             d.send(np.full(6, 4000.0), np.full(6, 5.0))
         assert d.counters["late replies"] >= 6
@@ -43,6 +43,20 @@ def test_ruiyan_late_replies_never_answer_a_later_request():
         d.replies.clear()
         d.send(np.full(6, 1000.0), np.full(6, 5.0))  # the late 0xAA replies of 4000 were discarded: current data
         assert d.read().position.tolist() == [1000.0] * 6
+
+
+def test_ruiyan_a_reply_more_than_two_windows_late_is_flagged_stale():
+    """120 ms late with a 50 ms window: the first attempt's reply lands in the retry's window. The protocol
+    cannot tell it from the retry's own reply; the driver accepts it but flags the data stale."""
+    with _ruiyan(retries=2, budget_s=2.0) as d:
+        d.sim.delay_s = 0.12
+        d.send(np.full(6, 2500.0), np.zeros(6))
+        assert d.read().stale == (True,) * 6
+        d.sim.delay_s = 0.0
+        time.sleep(0.3)
+        d.send(np.full(6, 2600.0), np.zeros(6))  # answered at the first attempt: fresh again
+        st = d.read()
+        assert st.stale == (False,) * 6 and st.position.tolist() == [2600.0] * 6
 
 
 def test_ruiyan_matches_the_command_byte_not_only_the_motor():
@@ -79,8 +93,8 @@ def test_ruiyan_t_read_is_the_arrival_and_old_data_is_refreshed():
 
 def test_inspire_discards_an_answer_to_another_register():
     with make_driver("inspire", load_profile("inspire-right"),
-                     DriverConfig(port="sim://inspire", timeout_s=0.02, budget_s=1.0)) as d:
-        d.sim.pty.delay_s = 0.03  # each answer arrives in the next request's window
+                     DriverConfig(port="sim://inspire", timeout_s=0.05, budget_s=2.0)) as d:
+        d.sim.pty.delay_s = 0.07  # each answer arrives after its window: in the late window or the next request's
         with pytest.raises(DriverError, match="no valid answer"):
             d.read()
         assert d.counters["late replies"] + d.counters["unmatched replies"] >= 1
