@@ -134,15 +134,25 @@ def view_names(item: rrb.Container | rrb.View) -> list[str]:
 
 
 def rrd_entities(path: str | Path) -> set[str]:
-    """Entity paths of an .rrd that hold rows on a timeline (static styling alone does not count; the
-    static colour scale does)."""
+    """Entity paths of an .rrd that hold data as the converter counts it (`Stats.entities`): rows on a
+    timeline, series with some value not 0 (static styling alone does not count; the static colour scale
+    does)."""
+    import numpy as np
+    import pyarrow.compute as pc
     from rerun.chunk import RrdReader
 
     out = set()
     for chunk in RrdReader(path).stream():
         e = chunk.entity_path.lstrip("/")
-        if chunk.num_rows and (not chunk.is_static or e.endswith("/hand3d/legend")):
-            out.add(e)
+        if e in out or not chunk.num_rows or (chunk.is_static and not e.endswith("/hand3d/legend")):
+            continue
+        batch = chunk.to_record_batch()
+        scalars = [n for n in batch.schema.names if n.startswith("Scalars:")]
+        if scalars and not chunk.is_static:
+            values = np.asarray(pc.list_flatten(batch.column(scalars[0])).to_numpy(zero_copy_only=False))
+            if not np.any(values[np.isfinite(values)] != 0):
+                continue
+        out.add(e)
     return out
 
 
