@@ -16,12 +16,17 @@ bookkeeping per message; `--queue-mb`, default 128):
 * reliable traffic (congestion control BLOCK: glove samples, targets,
   commands) is never shed: at the full bound the callback waits for room, so
   Zenoh's own backpressure reaches the publisher instead of the recorder's
-  memory growing.
+  memory growing;
+* while more than a quarter of the bound is queued (the writer is behind),
+  and when the backlog is written at shutdown, queued payloads that fail
+  their check are shed (counted) instead of stored flagged, so the valid
+  messages queued behind a garbage flood are written sooner.
 
 Memory: RSS stays under the idle RSS + 1.5 x `--queue-mb` + 64 MB (measured
-with `glh bench flood`: 114 -> 209 MB peak over a 60 s, 52k msg/s garbage
-flood with the default 128 MB bound; the queue peaked at 64 MB).
-On SIGINT/SIGTERM the backlog is written for at most `shutdown_s` (1.5 s);
+with `glh bench flood`: 115 -> 194 MB peak over a 60 s, 61k msg/s garbage
+flood with the default 128 MB bound; the queue peaked at 46 MB; every legit
+reliable sample recorded; exit 0.8 s after SIGTERM).
+On SIGINT/SIGTERM the backlog is written for at most `shutdown_s` (1 s);
 what is still queued then is counted as `unwritten` (reported, never silent),
 and both files are finalised. Files are named
 `<prefix>-<YYYYmmdd-HHMMSS>-<part>.mcap` (prefix: the rig, or `glh`) and
@@ -76,7 +81,7 @@ class RecordConfig:
     max_messages: int | None = None
     flush_every_s: float = 0.5
     queue_mb: float = 128.0  # bound of the receive queue (payload bytes + bookkeeping)
-    shutdown_s: float = 1.5  # at most this long writing the backlog after a stop
+    shutdown_s: float = 1.0  # at most this long writing the backlog after a stop (exit within 2 s)
     prefix: str | None = None
     metadata: dict[str, str] = field(default_factory=dict)
     attachments: dict[str, bytes] = field(default_factory=dict)
@@ -181,6 +186,19 @@ class Inbox:
                 self.peak_bytes = self.bytes
         return True
 
+    def count_shed(self, key: str, why: str) -> None:
+        """One message shed after it was queued (the writer is behind and it failed its check)."""
+        with self._cond:
+            self.shed += 1
+            k = key if key in self.shed_by_key or len(self.shed_by_key) < MAX_SHED_KEYS else OTHER
+            self.shed_by_key[k] = self.shed_by_key.get(k, 0) + 1
+        self.warn(why, key, "recorder behind: shed")
+
+    @property
+    def behind(self) -> bool:
+        """The writer is behind: more than a quarter of the bound is queued."""
+        return self.bytes > self.max_bytes // 4
+
     def pop(self, n: int) -> list[tuple[str, bytes, int, object]]:
         """Up to n queued samples, oldest first."""
         with self._cond:
@@ -225,13 +243,16 @@ class _Session:
         self.t_opened = time.monotonic()
         self.part += 1
 
-    def write(self, key: str, payload: bytes, t_ns: int, source: str | None = None) -> None:
+    def write(self, key: str, payload: bytes, t_ns: int, source: str | None = None,
+              shed_malformed: bool = False) -> bool:
         assert self.writer is not None
-        self.writer.write(key, payload, t_ns, source)
+        if not self.writer.write(key, payload, t_ns, source, shed_malformed):
+            return False
         cfg = self.cfg
         if (cfg.rotate_mb and self.writer.size_bytes >= cfg.rotate_mb * 1e6) or (
                 cfg.rotate_s and time.monotonic() - self.t_opened >= cfg.rotate_s):
             self.rotate()
+        return True
 
     def rotate(self) -> None:
         old = self.writer
@@ -367,13 +388,20 @@ def _close_quietly(session: _Session) -> RecordResult:
 
 
 def _drain(inbox: Inbox, session: _Session, max_messages: int | None, everything: bool = False) -> int:
-    """Write up to 5000 queued samples (a batch, so the loop stays responsive); -> how many."""
+    """Write up to 5000 queued samples (a batch, so the loop stays responsive); -> how many were handled.
+
+    While the writer is behind (inbox.behind) and when writing the backlog at shutdown (`everything`),
+    queued payloads that fail their check are shed (counted) instead of stored: the valid ones behind a
+    garbage flood get written sooner, and within the shutdown deadline."""
     n = 0
     batch = 5000
     if max_messages and not everything:
         batch = max(0, min(batch, max_messages - session.totals().messages))
+    shed = everything or inbox.behind
     for key, payload, t_ns, ts in inbox.pop(batch):
-        session.write(key, payload, t_ns, None if ts is None else str(ts.get_id()))  # type: ignore[attr-defined]
+        source = None if ts is None else str(ts.get_id())  # type: ignore[attr-defined]
+        if not session.write(key, payload, t_ns, source, shed_malformed=shed):
+            inbox.count_shed(key, "malformed message")
         n += 1
     return n
 

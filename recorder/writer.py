@@ -274,11 +274,13 @@ class SessionWriter:
         self.close()
 
     # -- writing ---------------------------------------------------------------------------
-    def write(self, key: str, payload: bytes, log_time_ns: int, source: str | None = None) -> None:
-        """Store one payload received on `key` at `log_time_ns`; raise RecorderError when the disk fails.
+    def write(self, key: str, payload: bytes, log_time_ns: int, source: str | None = None,
+              shed_malformed: bool = False) -> bool:
+        """Store one payload received on `key` at `log_time_ns` (-> True); raise RecorderError when the disk fails.
 
         `source` names the publisher (its Zenoh session id) when known: seq gaps are tracked per (key, source).
-        No payload makes this raise: whatever fails its check is stored flagged (module docstring).
+        No payload makes this raise: whatever fails its check is stored flagged (module docstring), or, with
+        `shed_malformed` (the recorder is behind), not stored at all (-> False; the caller counts it as shed).
         """
         if self._closed:
             raise RecorderError(f"{self.path}: write after close")
@@ -286,16 +288,20 @@ class SessionWriter:
         ch = self._channels.get(key)
         if ch is None:
             if len(self._channels) >= MAX_CHANNELS:
+                if shed_malformed:
+                    return False
                 self._flag(key, payload, log_time_ns, source, f"more than {MAX_CHANNELS} distinct keys in this file")
-                return
+                return True
             ch = self._new_channel(key)
         hdr = check_header(payload, key, ch.cls, ch.rig) if ch.rig is not None else check_header(payload, key)
         if hdr.reason is not None and not ch.known:  # a key outside the contract: stored, shown raw, not an error
+            if shed_malformed:
+                return False
             self._store(ch, key, payload, log_time_ns, log_time_ns)
             if self._rrd is not None:
                 self._rrd_call(self._rrd.raw, key, payload, log_time_ns)
             self.maybe_flush()
-            return
+            return True
         msg: Message | None = None
         if hdr.reason is None and (self.validate or hdr.cls is Event):
             try:
@@ -303,8 +309,10 @@ class SessionWriter:
             except Exception as e:  # noqa: BLE001 - DecodeError, or anything else a hostile payload provokes
                 hdr = Header(hdr.cls, None, None, getattr(e, "reason", None) or f"{type(e).__name__}: {e}")
         if hdr.reason is not None:
+            if shed_malformed:
+                return False
             self._flag(key, payload, log_time_ns, source, hdr.reason)
-            return
+            return True
         publish_ns = hdr.t_capture_ns if hdr.t_capture_ns is not None else log_time_ns
         self._store(ch, key, payload, log_time_ns, publish_ns)
         self._check_seq(key, ch, hdr.seq, log_time_ns, source)  # type: ignore[arg-type]
@@ -313,6 +321,7 @@ class SessionWriter:
         if self._rrd is not None and msg is not None:
             self._rrd_call(self._rrd.add, key, msg, log_time_ns)
         self.maybe_flush()
+        return True
 
     def _flag(self, key: str, payload: bytes, log_time_ns: int, source: str | None, reason: str) -> None:
         """Store a payload that failed its check on MALFORMED_TOPIC, count it, rate-limit its error event."""

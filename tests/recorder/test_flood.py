@@ -27,3 +27,34 @@ def test_flood_is_bounded_lossless_for_reliable_traffic_and_stops_fast(tmp_path:
     assert float(r["peak_queue_mb"]) <= QUEUE_MB
     assert float(r["rss_peak_mb"]) <= float(r["rss_before_mb"]) + 3 * QUEUE_MB + 64, r["rss_timeline_mb"]
     assert r["unwritten_msgs"] == 0
+
+
+def test_inbox_overflow_policy() -> None:
+    """Below half the bound everything is queued; above, best-effort and malformed are shed (counted); a valid
+    reliable message waits for room at the full bound and gets in once the writer pops."""
+    import threading
+
+    from protocol import codec
+    from protocol.messages import GloveSample
+    from recorder.service import ENTRY_OVERHEAD, Inbox
+
+    good = codec.encode(GloveSample.example("r1"))
+    cost = len(good) + ENTRY_OVERHEAD
+    box = Inbox(max_bytes=10 * cost)
+    key = "glh/r1/glove/sample"
+    garbage = b"\xc1" * len(good)
+    for _ in range(5):  # up to half: all in, whatever they are
+        assert box.put(key, garbage, 0, None, reliable=False)
+    assert box.put(key, good, 0, None, reliable=False) is False  # best effort over half: shed
+    assert box.put(key, garbage, 0, None, reliable=True) is False  # malformed over half: shed, even reliable
+    for _ in range(5):
+        assert box.put(key, good, 0, None, reliable=True)  # valid reliable: queued up to the bound
+    assert box.shed == 2 and box.shed_by_key == {key: 2}
+    done = threading.Event()
+    t = threading.Thread(target=lambda: (box.put(key, good, 0, None, reliable=True), done.set()), daemon=True)
+    t.start()
+    assert not done.wait(0.3) and box.waiting == 1  # at the full bound the reliable put waits (backpressure)
+    assert len(box.pop(3)) == 3
+    assert done.wait(5) and len(box) == 8 and box.waited == 1
+    box.close()
+    assert box.put(key, good, 0, None, reliable=True)  # closing: nobody waits any more
