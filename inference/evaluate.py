@@ -128,7 +128,7 @@ EXAMPLES = """examples:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="glh eval", description=__doc__.split("\n\n")[0].strip("` "),
+    p = argparse.ArgumentParser(prog="glh eval", description=__doc__.split("\n\n")[0].replace("`", ""),
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EXAMPLES)
     p.add_argument("--checkpoint", nargs="+", required=True, metavar="FILE", help="one or more checkpoints")
     p.add_argument("--data", nargs="+", required=True, metavar="PATH", help="recordings (.mcap/.npz files or dirs)")

@@ -463,7 +463,7 @@ EXAMPLES = """examples:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="glh infer", description=__doc__.split("\n\n")[0].strip("` "),
+    p = argparse.ArgumentParser(prog="glh infer", description=__doc__.split("\n\n")[0].replace("`", ""),
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EXAMPLES)
     p.add_argument("--checkpoint", required=True, metavar="FILE", help="a checkpoint from `glh train`")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda[:i] (default: auto = cuda when present)")

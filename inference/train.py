@@ -274,7 +274,7 @@ EXAMPLES = """examples:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="glh train", description=__doc__.split("\n\n")[0].strip("` "),
+    p = argparse.ArgumentParser(prog="glh train", description=__doc__.split("\n\n")[0].replace("`", ""),
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EXAMPLES)
     p.add_argument("--data", nargs="+", required=True, metavar="PATH",
                    help="recordings: .mcap files, .npz episode archives, or directories of them")

@@ -58,3 +58,12 @@ def test_sim_and_bench_subcommands_describe_themselves_with_an_example(cmd):
     assert not description.startswith(("options:", "positional arguments:")), f"glh {cmd} --help has no description"
     assert description.count("`") % 2 == 0, f"stray backtick: {description!r}"
     assert "example" in r.stdout.lower() and f"glh {cmd}" in r.stdout.split("example", 1)[1]
+
+
+@pytest.mark.parametrize("name", sorted(COMMANDS))
+def test_top_level_command_help_has_no_stray_backtick(name):
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", name, "--help"], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr
+    description = r.stdout.split("\n\n")[1]
+    assert description.count("`") % 2 == 0, f"glh {name} --help: stray backtick in {description!r}"
