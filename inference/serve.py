@@ -14,8 +14,11 @@ and ĥ, steady_prob = mean over nodes of σ(b̂), `t_capture_ns` of the newest
 sample, the checkpoint's model id) and holds the liveliness token
 `glh/<rig>/alive/infer` for every rig it serves (dropped after --rig-timeout
 seconds of silence). Every payload is untrusted: a rig's glove stream has
-one owner at a time (the first publisher whose valid sample arrives; another
-takes over only after --owner-timeout seconds of its silence), and samples of
+one owner at a time — the first publisher whose valid sample arrives and,
+where a router's admin space lists the holders of the rig's glove token
+`glh/<rig>/alive/glove`, one of them (--require-token: only them); another
+takes over only after --owner-timeout seconds of its silence, or at once when
+the owner's token is gone and another holds it — and samples of
 any other publisher, samples that do not decode (wrong types, NaN, out of
 range, oversize, …), carry no kinematics, have a `t_capture_ns` more than
 --max-clock-skew seconds (default 5) from this host's clock, or repeat or go
@@ -50,7 +53,7 @@ from inference.dataset import model_input
 from protocol import codec, keys
 from protocol.errors import DecodeError, GlhError
 from protocol.messages import ANGLE_MAX_RAD, FORCE_MAX_N, GloveSample, Target
-from protocol.ownership import StreamOwner, publisher_id
+from protocol.ownership import StreamOwner, TokenView, publisher_id
 from protocol.ratelog import RateLimitedLog
 from protocol.shutdown import stop_on_signals
 from protocol.statusline import StatusLine, num
@@ -77,6 +80,7 @@ class InferConfig:
     status_every_s: float = 1.0
     max_skew_s: float = 5.0  # a sample's t_capture_ns further than this from this host's clock is dropped
     owner_timeout_s: float = 5.0  # a rig's glove publisher silent this long: another may take the rig over
+    require_token: bool = False  # a rig's samples only from a holder of glh/<rig>/alive/glove (a router tells)
 
     def __post_init__(self) -> None:
         if self.device != "auto" and self.device != "cpu" and not self.device.startswith("cuda"):
@@ -124,12 +128,12 @@ class WindowBank:
 
     def __init__(self, history: int, max_skew_s: float = 5.0, owner_timeout_s: float = 5.0,
                  clock_ns: Callable[[], int] = time.time_ns, clock: Callable[[], float] = time.monotonic,
-                 holders: Callable[[str], frozenset[str] | None] | None = None):
+                 holders: Callable[[str], frozenset[str] | None] | None = None, require_token: bool = False):
         self.history = history
         self.max_skew_ns = int(max_skew_s * 1e9)
         self.clock_ns, self.clock = clock_ns, clock
         self.rigs: dict[str, RigWindow] = {}
-        self.owners = StreamOwner(owner_timeout_s, clock, holders)
+        self.owners = StreamOwner(owner_timeout_s, clock, holders, require_token)
         self.stats = BankStats()
         self.rejects: Counter[tuple[str, str, str]] = Counter()  # (reason, key, publisher or '?') -> count
         self.accepted: Counter[str] = Counter()  # rig -> samples that went into its window
@@ -305,7 +309,7 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
     predict = make_predictor(model, cfg.backend, cfg.device, cfg.threads)  # type: ignore[arg-type]
     for b in sorted({1, min(cfg.max_batch, 32), cfg.max_batch}):  # first calls allocate: not on a rig's time
         predict(np.zeros((b, model.cfg.history, model.cfg.n_nodes, 4), np.float32))
-    bank = WindowBank(model.cfg.history, cfg.max_skew_s, cfg.owner_timeout_s)
+    bank = WindowBank(model.cfg.history, cfg.max_skew_s, cfg.owner_timeout_s, require_token=cfg.require_token)
     st = ServiceStats()
     log.info("infer: %s (%s) on %s/%s, window M=%d, horizon P=%d", model_id, model.cfg.model, predict.backend,
              predict.device, model.cfg.history, model.cfg.horizon)
@@ -366,6 +370,9 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
         bank.push(msg, pub, key)
 
     with open_session(zargs) as session:
+        # who holds each rig's glove token, as the routers report it: the owner of a rig is one of them
+        tokens_view = TokenView(session, "glove")
+        bank.owners.holders = tokens_view.holders
         sub = session.declare_subscriber(keys.glove_sample("*"), on_sample)
         publishers: dict[str, zenoh.Publisher] = {}
         tokens: dict[str, zenoh.LivelinessToken] = {}
@@ -437,6 +444,7 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
         finally:
             status.end()
             sub.undeclare()
+            tokens_view.close()
             bank.warn.flush()
             for tok in tokens.values():
                 tok.undeclare()
@@ -479,6 +487,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--owner-timeout", type=float, default=5.0, metavar="S",
                    help="a rig's glove stream belongs to one publisher; another may take it over after S seconds "
                         "of silence (default: 5)")
+    p.add_argument("--require-token", action=argparse.BooleanOptionalAction, default=False,
+                   help="take a rig's samples only from a session that a router lists as holding the rig's glove "
+                        "token glh/<rig>/alive/glove (the ACL lets only that rig's wearable hold it); on in "
+                        "deploy/roles/inference.toml; needs a router (default: off: the first publisher, or a "
+                        "token holder where a router tells)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     p.add_argument("--stats", default=None, metavar="FILE",
                    help="write the final counters as JSON at exit: targets per rig, samples, gaps, dropped by "
@@ -496,7 +509,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = InferConfig(checkpoint=args.checkpoint, device=args.device, backend=args.backend, threads=args.threads,
                           max_batch=args.max_batch, rig_timeout_s=args.rig_timeout, duration_s=args.duration,
-                          max_skew_s=args.max_clock_skew, owner_timeout_s=args.owner_timeout)
+                          max_skew_s=args.max_clock_skew, owner_timeout_s=args.owner_timeout,
+                          require_token=args.require_token)
         st = run(cfg, args, stop=stop_on_signals(interrupt_startup=True))  # model build: interruptible
     except (GlhError, RuntimeError) as e:
         print(f"glh infer: {e}", file=sys.stderr)

@@ -242,3 +242,75 @@ def test_bad_checkpoint_is_a_clear_error(tmp_path, capsys):
     (tmp_path / "x.pt").write_bytes(b"nope")
     assert serve.main(["--checkpoint", str(tmp_path / "x.pt"), "--no-multicast"]) == 2
     assert "not a readable checkpoint" in capsys.readouterr().err
+
+
+def test_require_token_takes_a_rig_only_from_its_glove_token_holder(checkpoint, tmp_path):
+    """Through a router: with --require-token a publisher without the rig's glove token feeds nothing; the holder
+    of glh/<rig>/alive/glove owns the rig; a second session on the same rig is foreign even after it also
+    declares the token."""
+    import argparse
+
+    from deploy.zenoh_roles import role_config, write
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    conf = {r: str(write(role_config(r, "none", connect=None if r == "router" else [ep],
+                                     listen=[ep] if r == "router" else None), tmp_path / f"{r}.json5"))
+            for r in ("router", "wearable", "inference", "operator")}
+    zargs = argparse.Namespace(mode=None, connect=None, listen=None, zenoh_config=conf["inference"], no_multicast=True)
+    rig = unique_rig("it")
+    cfg = InferConfig(checkpoint=str(checkpoint), device="cpu", backend="torch", threads=1, status_every_s=0,
+                      require_token=True)
+    got: list[Target] = []
+    cond, stop, result = threading.Condition(), threading.Event(), []
+
+    def on_target(s):
+        with cond:
+            got.append(codec.decode(s.payload.to_bytes(), str(s.key_expr)))
+            cond.notify_all()
+
+    with zenoh.open(zenoh.Config.from_file(conf["router"])), \
+            zenoh.open(zenoh.Config.from_file(conf["operator"])) as obs, \
+            zenoh.open(zenoh.Config.from_file(conf["wearable"])) as rogue, \
+            zenoh.open(zenoh.Config.from_file(conf["wearable"])) as glove:
+        obs.declare_subscriber(keys.target(rig), on_target)
+        svc = threading.Thread(target=lambda: result.append(serve.run(cfg, zargs, stop)), daemon=True)
+        svc.start()
+        block = zenoh.CongestionControl.BLOCK
+        pr = rogue.declare_publisher(keys.glove_sample(rig), congestion_control=block)
+        pg = glove.declare_publisher(keys.glove_sample(rig), congestion_control=block)
+        token = glove.liveliness().declare_token(keys.alive(rig, "glove"))
+        rogue_t, glove_t = set(), []
+        seq = {"rogue": 0, "glove": 0}
+
+        def put(who, pub):
+            smp = _samples(rig, 1, 7 if who == "rogue" else 3)[0]  # captured now, a distinct t_capture_ns each
+            smp.seq = seq[who]
+            seq[who] += 1
+            (rogue_t.add if who == "rogue" else glove_t.append)(smp.t_capture_ns)
+            pub.put(codec.encode(smp))
+
+        try:
+            t_end = time.monotonic() + 30
+            with cond:
+                while not got:  # the holder's samples get targets once the service and its token view are up
+                    assert time.monotonic() < t_end, "no target for the token holder's samples"
+                    put("rogue", pr)  # no token: never the rig's
+                    put("glove", pg)
+                    cond.wait(1 / 15)
+            rogue_token = rogue.liveliness().declare_token(keys.alive(rig, "glove"))  # now it holds one too
+            for _ in range(5):
+                put("rogue", pr)
+                put("glove", pg)
+                time.sleep(1 / 15)
+            with cond:
+                assert cond.wait_for(lambda: any(t.t_capture_ns == glove_t[-1] for t in got), timeout=10)
+            del rogue_token
+        finally:
+            stop.set()
+            svc.join(10)
+            del token
+    st = result[0]
+    rogue_id = str(rogue.info.zid())
+    assert not [t for t in got if t.t_capture_ns in rogue_t]  # no target from the rogue's samples
+    assert {r for r, _k, who in st.rejects if who == rogue_id} == {"foreign"} and st.per_rig[rig] == len(got)
+    assert st.accepted[rig] >= M and st.per_rig[rig] >= 1
