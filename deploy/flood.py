@@ -52,13 +52,13 @@ def _publish(endpoint: str, duration_s: float, size: int) -> None:
     """The flooder process: BLOCK garbage on BLOCK_KEY, DROP garbage on DROP_KEY; prints its counts as JSON."""
     import zenoh
 
-    from protocol.zenoh_args import open_session, zenoh_args
+    from protocol.zenoh_args import has_subscribers, open_session, zenoh_args
 
     with open_session(zenoh_args("peer", connect=[endpoint], no_multicast=True)) as z:
         pb = z.declare_publisher(BLOCK_KEY, congestion_control=zenoh.CongestionControl.BLOCK)
         pd = z.declare_publisher(DROP_KEY, congestion_control=zenoh.CongestionControl.DROP)
         deadline = time.monotonic() + 10
-        while not (pb.matching_status.matching and pd.matching_status.matching) and time.monotonic() < deadline:
+        while not (has_subscribers(pb) and has_subscribers(pd)) and time.monotonic() < deadline:
             time.sleep(0.01)
         garbage = [os.urandom(size) for _ in range(64)] + [HOSTILE_13]
         sent = {BLOCK_KEY: 0, DROP_KEY: 0}
@@ -81,7 +81,7 @@ def run(duration_s: float = 60.0, queue_mb: float = 128.0, flooders: int = 2, si
     from deploy.procs import GLH, free_port
     from protocol import codec
     from protocol.messages import GloveSample
-    from protocol.zenoh_args import open_session, zenoh_args
+    from protocol.zenoh_args import has_subscribers, open_session, zenoh_args
     from recorder.read import Recording
 
     tmp = None
@@ -112,7 +112,7 @@ def run(duration_s: float = 60.0, queue_mb: float = 128.0, flooders: int = 2, si
 
         pub = z.declare_publisher(f"glh/{RIG}/glove/sample", congestion_control=zenoh.CongestionControl.BLOCK)
         deadline = time.monotonic() + 10
-        while not pub.matching_status.matching and time.monotonic() < deadline:
+        while not has_subscribers(pub) and time.monotonic() < deadline:
             time.sleep(0.01)
         legit = {"sent": 0}
         stop_legit = threading.Event()

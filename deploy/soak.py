@@ -95,14 +95,15 @@ def _publish(endpoint: str, config: str | None, per_key: int, max_s: float, size
     """The publisher: per_key payloads on each of the two keys, interleaved; progress as JSON lines."""
     import zenoh
 
+    from protocol.zenoh_args import has_subscribers
+
     cc = zenoh.CongestionControl.DROP if drop else zenoh.CongestionControl.BLOCK
     data = payload(size)
     with zenoh.open(_zenoh_conf(endpoint, config)) as z:
         keys = (f"glh/{RIG}/glove/sample", f"glh/{RIG}/target")
         pubs = [z.declare_publisher(k, congestion_control=cc) for k in keys]
         deadline = time.monotonic() + 15
-        # matching_status is a MatchingStatus (zenoh 1.10.2's stub says bool)
-        while not all(p.matching_status.matching for p in pubs) and time.monotonic() < deadline:  # type: ignore[attr-defined]
+        while not all(has_subscribers(p) for p in pubs) and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(1.0)  # every subscriber of the run declared (matching says at least one): settle
         t0 = time.monotonic()

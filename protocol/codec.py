@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 from functools import lru_cache, cache
-from typing import Any, TypeVar
+from typing import Any, TypeVar, overload
 
 import msgpack
 import numpy as np
@@ -152,11 +152,24 @@ def _names(cls: type[Message]) -> frozenset[str]:
     return out
 
 
-def decode(payload: bytes | bytearray | memoryview, key: str | None = None, expect: type[M] | None = None) -> M:
-    """Decode and validate one payload received on `key`; raise DecodeError(key, reason)."""
+Payload = bytes | bytearray | memoryview
+
+
+@overload
+def decode(payload: Payload, key: str | None = None, expect: None = None) -> Message: ...
+@overload
+def decode(payload: Payload, key: str | None, expect: type[M]) -> M: ...
+@overload
+def decode(payload: Payload, key: str | None = None, *, expect: type[M]) -> M: ...
+
+
+def decode(payload: Payload, key: str | None = None, expect: type[Message] | None = None) -> Message:
+    """Decode and validate one payload received on `key`; raise DecodeError(key, reason).
+
+    With `expect`, the message must be of that type (and is typed so); without, any message type."""
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise DecodeError(key, f"payload must be bytes, got {type(payload).__name__}")
-    return _decode(bytes(payload), key, expect)  # type: ignore[return-value]
+    return _decode(bytes(payload), key, expect)
 
 
 def _short(v: Any, n: int = 60) -> str:

@@ -26,6 +26,14 @@ import numpy as np
 Side = Literal["left", "right"]
 SIDES: tuple[Side, ...] = ("left", "right")
 
+
+def as_side(value: object) -> Side:
+    """`value` as a Side (a decoded message's side is a validated str); ValueError for anything else."""
+    for s in SIDES:
+        if value == s:
+            return s
+    raise ValueError(f"side {value!r}: expected one of {', '.join(SIDES)}")
+
 #: finger name -> its nodes, distal -> proximal (the palm is a "finger" of its own)
 FINGERS: dict[str, tuple[str, ...]] = {
     "thumb": ("Thumb3", "Thumb2", "Thumb1"),

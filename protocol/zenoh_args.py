@@ -246,3 +246,9 @@ def zenoh_argv(args: argparse.Namespace) -> list[str]:
     if getattr(args, "no_multicast", False):
         out.append("--no-multicast")
     return out
+
+
+def has_subscribers(publisher: zenoh.Publisher) -> bool:
+    """Whether any subscriber matches `publisher` now (to wait, bounded, before a benchmark publishes)."""
+    # matching_status is a MatchingStatus at runtime; zenoh 1.10.2's stub declares it a bool
+    return bool(publisher.matching_status.matching)  # type: ignore[attr-defined]

@@ -174,7 +174,7 @@ def attempts_from_recording(paths: str | Path | Sequence[str | Path], where: dic
     from protocol.messages import Command
     from recorder.read import Recording
 
-    rec = Recording(paths if isinstance(paths, (list, tuple)) else [paths])
+    rec = Recording(paths)
     keep = set(rigs) if rigs is not None else None
     out = []
     for info in rec.episodes():

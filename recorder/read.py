@@ -38,7 +38,7 @@ import mmap
 import re
 import struct
 import zlib
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -226,6 +226,8 @@ class _File:
     (warned once, one line). Unreadable bytes between records are skipped up to the next record that parses;
     a file that ends inside a chunk keeps what that chunk's readable prefix holds."""
 
+    _tail: int | None  # where a truncated chunk starts (set by _scan)
+
     def __init__(self, path: Path):
         self.path = path
         try:
@@ -326,7 +328,7 @@ class _File:
         self._damaged(Damage(self.path, o, len(mm) - o, "the file ends inside a record (truncated)", t0, t1, None))
 
     def _scan(self) -> None:
-        self._tail: int | None = None
+        self._tail = None
         summary = False
         with self._map() as mm:
             last_chunk: _ChunkRef | None = None
@@ -427,7 +429,7 @@ class _File:
             if self._tail is not None:
                 todo.append((self._tail, "tail", None))
             for _o, kind, ref in sorted(todo, key=lambda x: x[0]):
-                if kind == "chunk":
+                if kind == "chunk" and ref is not None:
                     if (t0_ns is not None and ref.t_end_ns < t0_ns) or (t1_ns is not None and ref.t_start_ns >= t1_ns):
                         continue
                     yield from self._chunk(mm, ref)
@@ -539,7 +541,7 @@ def _op_name(op: int) -> str:
         return f"opcode 0x{op:02x}"
 
 
-def _resolve(paths: str | Path | list[str | Path] | tuple[str | Path, ...]) -> list[Path]:
+def _resolve(paths: str | Path | Sequence[str | Path]) -> list[Path]:
     items = [paths] if isinstance(paths, (str, Path)) else list(paths)
     out: list[Path] = []
     for item in map(Path, items):
@@ -559,7 +561,7 @@ def _resolve(paths: str | Path | list[str | Path] | tuple[str | Path, ...]) -> l
 class Recording:
     """A recording: one or several MCAP files (rotated parts of a session); see the module docstring."""
 
-    def __init__(self, paths: str | Path | list[str | Path]):
+    def __init__(self, paths: str | Path | Sequence[str | Path]):
         self.files: list[_File] = []
         self.unreadable: list[str] = []  # files of a directory that could not be opened at all (warned)
         items = [paths] if isinstance(paths, (str, Path)) else list(paths)
@@ -711,8 +713,8 @@ def _arrays(info: EpisodeInfo, samples: list[GloveSample], by_capture: dict[type
     for i, s in enumerate(samples):
         glove[i] = np.stack([s.bone_length_m, s.angle_rad, s.angular_velocity_rad_s, s.force_n], axis=-1)
     targets, commands, states = by_capture[Target], by_capture[Command], by_capture[HandState]
-    names = next(iter(commands.values())).actuator_names if commands else (
-        next(iter(states.values())).actuator_names if states else None)
+    first = next(iter(commands.values()), None) or next(iter(states.values()), None)  # a Command, else a HandState
+    names = first.actuator_names if isinstance(first, (Command, HandState)) else None
     steady = _aligned(t, targets, "steady_prob")
     return EpisodeArrays(
         info=info, t_capture_ns=t, glove=glove,

@@ -50,7 +50,8 @@ class RecoverResult:
     def lost(self) -> int | None:
         """Messages lost in all (None: some count is unknown, e.g. the rest of a truncated chunk)."""
         counts = [d.messages for d in self.damage]
-        return None if any(c is None for c in counts) else sum(counts)
+        known = [c for c in counts if c is not None]
+        return sum(known) if len(known) == len(counts) else None
 
     @property
     def lost_known(self) -> int:

@@ -57,7 +57,7 @@ import rerun as rr
 from protocol import keys
 from protocol.errors import KeyExprError
 from protocol.messages import Event, Message
-from protocol.topology import FINGERS, HAND_JOINTS, NODE_INDEX, NODE_NAMES
+from protocol.topology import FINGERS, HAND_JOINTS, NODE_INDEX, NODE_NAMES, Side, as_side
 from recorder.hand3d import forward
 
 log = logging.getLogger("glh.record.rrd")
@@ -289,7 +289,7 @@ class EntityWriter:
         self._t0: dict[str, int] = {}  # rig -> capture time of time_s = 0
         self._frame_t: dict[str, np.ndarray] = {}  # rig -> sorted capture times of its glove samples
         self._static: set[str] = set()
-        self._skeleton: dict[str, tuple[np.ndarray, str]] = {}  # rig -> (bone lengths (25,), side)
+        self._skeleton: dict[str, tuple[np.ndarray, Side]] = {}  # rig -> (bone lengths (25,), side)
         #: ROUTES column kind -> how a batch of it is sent
         self._senders: dict[str, Callable[[Column, str, SimpleNamespace, list[rr.TimeColumn]], None]] = {
             "scalars": self._scalars, "hand3d": self._hand, "text": self._text}
@@ -302,7 +302,7 @@ class EntityWriter:
         if rig:
             self.stats.rigs.add(rig)
         if route == "glove/sample":
-            self._skeleton[rig] = (np.asarray(batch.bone_length_m[-1]), str(batch.side[-1]))
+            self._skeleton[rig] = (np.asarray(batch.bone_length_m[-1]), as_side(batch.side[-1]))
             self._legend(rig)
         if route in ("command", "hand/state") and batch.n:
             self.stats.actuators.setdefault(rig, tuple(batch.actuator_names[0]))
@@ -372,7 +372,7 @@ class EntityWriter:
     def _hand(self, col: Column, entity: str, batch: SimpleNamespace, times: list[rr.TimeColumn]) -> None:
         """The measured hand: pads at their forward-kinematics positions, size and colour = force."""
         self._pose(entity, np.asarray(batch.bone_length_m), np.asarray(batch.angle_rad), np.asarray(batch.force_n),
-                   str(batch.side[0]), MEASURED_STYLE, times)
+                   as_side(batch.side[0]), MEASURED_STYLE, times)
 
     def _target_hand(self, rig: str, batch: SimpleNamespace, times: list[rr.TimeColumn]) -> None:
         """The model's next step, faded; bones of the rig's glove (right-hand 18.5 cm proportions until seen)."""
@@ -394,7 +394,7 @@ class EntityWriter:
                                        labels=labels, show_labels=True))
         self.stats.entities.add(entity)
 
-    def _pose(self, base: str, bones: np.ndarray, angle: np.ndarray, force: np.ndarray, side: str,
+    def _pose(self, base: str, bones: np.ndarray, angle: np.ndarray, force: np.ndarray, side: Side,
               style: dict[str, Any], times: list[rr.TimeColumn]) -> None:
         n = len(angle)
         pads, strips = forward(bones, angle, "left" if side == "left" else "right")  # (N, 25, 3), [(N, L, 3)]

@@ -202,7 +202,7 @@ class Inbox:
     def pop(self, n: int) -> list[tuple[str, bytes, int, object]]:
         """Up to n queued samples, oldest first."""
         with self._cond:
-            out = []
+            out: list[tuple[str, bytes, int, object]] = []
             q = self._q
             while q and len(out) < n:
                 item = q.popleft()

@@ -56,6 +56,7 @@ import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from types import TracebackType
@@ -232,7 +233,7 @@ class SessionWriter:
         self.validate = rrd if validate is None else (validate or rrd)
         self.flush_every_s = flush_every_s
         self.stats = WriterStats()
-        self.episodes = continue_from.episodes.carry_over() if continue_from else EpisodeTracker()
+        self.episodes: EpisodeTracker = continue_from.episodes.carry_over() if continue_from else EpisodeTracker()
         self._channels: dict[str, _Channel] = {}
         self._schemas: dict[str, int] = {}
         # (key, publisher) -> its seq stream; publisher None: unknown (all such messages of a key are one stream)
@@ -255,7 +256,7 @@ class SessionWriter:
         self._guard(lambda: self._mcap.add_metadata(SESSION_METADATA, meta))
         now = time.time_ns()
         for name, data in (attachments or {}).items():
-            self._guard(lambda n=name, d=data: self._mcap.add_attachment(now, now, n, _media_type(n), d))
+            self._guard(partial(self._mcap.add_attachment, now, now, name, _media_type(name), data))
         self._recorder_channel = self._register(RECORDER_TOPIC, Event)
         self._malformed_channel: _Channel | None = None  # registered with the first flagged payload
         self._rrd = None
@@ -331,7 +332,7 @@ class SessionWriter:
         _count(st.flagged_by_key, key)
         _count(st.flagged_by_source, src or "(unknown)")
         kept = payload if len(payload) <= codec.MAX_PAYLOAD_BYTES else payload[:KEEP_OVERSIZE]
-        envelope = {"key": key, "source": src, "reason": reason[:240], "payload": kept}
+        envelope: dict[str, object] = {"key": key, "source": src, "reason": reason[:240], "payload": kept}
         if kept is not payload:
             envelope["length"] = len(payload)
         data = msgpack.packb(envelope, use_bin_type=True)
