@@ -88,10 +88,10 @@ def add_driver_args(p: argparse.ArgumentParser) -> None:
                         "simulated motors")
     d.add_argument("--can-channel", default="glh-ruiyan", help="CAN channel, e.g. can0 (default: glh-ruiyan)")
     d.add_argument("--can-bitrate", type=int, default=1_000_000, help="CAN bit rate in bit/s (default: 1000000)")
-    d.add_argument("--timeout", type=float, default=0.02, metavar="S",
-                   help="per-request reply window; a later reply is discarded and counted (default: 0.02)")
+    d.add_argument("--timeout", type=float, default=0.025, metavar="S",
+                   help="per-request reply window; a later reply is discarded and counted (default: 0.025)")
     d.add_argument("--retries", type=int, default=3,
-                   help="retries within one control period before a driver error (default: 3)")
+                   help="retries, within two control periods, before a driver error (default: 3)")
 
 
 def driver_config_from_args(a: argparse.Namespace) -> DriverConfig:

@@ -73,7 +73,7 @@ class DriverConfig:
     timeout_s: float = 0.05  # per request attempt: a reply later than this is discarded and counted
     retries: int = 3  # attempts after the first, before DriverError
     #: total time one exchange (request + retries) may take; None: (retries + 1) x 2 x timeout_s. `glh hand` sets it
-    #: to one control period, so a device that stops answering reaches the safe state within about one period
+    #: to two control periods, so a device that stops answering is declared within about two periods
     budget_s: float | None = None
     #: read() refreshes (or marks stale) data older than this; None: 0.1 s. `glh hand`: one control period
     stale_after_s: float | None = None

@@ -18,7 +18,7 @@ it; anything else (a late answer to an earlier request, garbage, a bad
 checksum) is discarded and counted in `counters`. After a silent window the
 driver waits another `timeout_s` (discarding what comes) before it retries,
 so a late answer can never be taken for the retry's; retries stop at
-`retries` or when the exchange budget (one control period in `glh hand`) is
+`retries` or when the exchange budget (two control periods in `glh hand`) is
 spent -> DriverError. Faults: a non-zero ERROR byte or a STATUS code of 5, 6
 or 7 (current protection, locked-rotor stop, fault stop; inferred) is the
 actuator's fault.

@@ -23,8 +23,8 @@ After a silent window the driver waits another `timeout_s` (discarding what
 comes) before it asks again, so a reply up to two windows late never passes
 for the retry's (one later still cannot be told apart: the protocol has no
 sequence number; data accepted on a retry is flagged stale);
-it retries at most `retries` times and within the exchange budget (one
-control period in `glh hand`), then raises DriverError naming the motors.
+it retries at most `retries` times and within the exchange budget (two
+control periods in `glh hand`), then raises DriverError naming the motors.
 `t_read_ns` is the arrival time of the oldest reply read() reports; read()
 asks again (0xA0) for any motor whose last reply is older than stale_after_s.
 Status byte: the high nibble is taken as error bits (any of them = the motor's

@@ -89,9 +89,10 @@ def run(cfg: HandConfig, zargs: argparse.Namespace, stop: threading.Event | None
     rig = ctl_cfg.rig
     if driver is None:
         dcfg = cfg.driver_config
-        # one control period: a device that stops answering reaches the safe state within about a period,
-        # and read() never reports data older than that without refreshing it
-        dcfg = replace(dcfg, budget_s=dcfg.budget_s or ctl_cfg.period_s,
+        # an exchange and its retries get two control periods: a device that stops answering is declared
+        # (and the rest of the hand put safe) within about two periods; read() never reports data older than
+        # one period without refreshing it
+        dcfg = replace(dcfg, budget_s=dcfg.budget_s or 2 * ctl_cfg.period_s,
                        stale_after_s=dcfg.stale_after_s or ctl_cfg.period_s)
         driver = make_driver(cfg.driver or profile.driver, profile, dcfg)
     check_simulation(driver, profile.name, cfg.simulated)

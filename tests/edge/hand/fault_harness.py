@@ -65,7 +65,7 @@ class Outcome:
 
 def run_fault(driver_name: str, fault: str | None, fault_at_s: float = 0.6, run_s: float = 1.6,
               clear_at_s: float | None = None, timeout_s: float = 0.05, budget_periods: float = 3.0) -> Outcome:
-    """One run; `glh hand`'s defaults are timeout_s 0.02 and a budget of one period (main() uses them); the
+    """One run; `glh hand`'s defaults are timeout_s 0.025 and a budget of two periods (main() uses them); the
     tests give a shared, loaded CI host more room (0.05 s, three periods)."""
     profile_name, dkw = HANDS[driver_name]
     p = load_profile(profile_name)
@@ -136,10 +136,10 @@ def states(o: Outcome) -> list[HandState]:
 
 
 def main() -> None:
-    print(f"{'driver':<8} {'fault':<14} {'to safe':>9}  {'event':<40} exit  notes")
+    print(f"{'driver':<8} {'fault':<14} {'to safe':>9} {'declared':>9}  {'event':<40} exit  notes")
     for d in HANDS:
         for name, spec in FAULTS.items():
-            o = run_fault(d, spec, timeout_s=0.02, budget_periods=1.0)  # glh hand's defaults
+            o = run_fault(d, spec, timeout_s=0.025, budget_periods=2.0)  # glh hand's defaults
             t = o.time_to_safe_s()
             ev = o.events()
             evs = (f"{ev[0].kind}: {ev[0].labels.get('actuator', '')} {ev[0].labels.get('fault', '')}"
@@ -149,7 +149,8 @@ def main() -> None:
             if o.unreached:
                 note += f"; safe state not confirmed by {', '.join(o.unreached)[:60]}"
             ts = "-" if t is None else f"{t * 1e3:.0f} ms"
-            print(f"{d:<8} {name:<14} {ts:>9}  {evs:<40} {o.exit_code:>4}  {note}")
+            td = "-" if o.t_error is None else f"{(o.t_error - o.t_fault) * 1e3:.0f} ms"  # loop ended on the error
+            print(f"{d:<8} {name:<14} {ts:>9} {td:>9}  {evs:<40} {o.exit_code:>4}  {note}")
 
 
 if __name__ == "__main__":
