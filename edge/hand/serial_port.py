@@ -46,7 +46,7 @@ def open_serial(url: str, baudrate: int = 115200, timeout_s: float = 0.05) -> tu
         raise DriverError(f"pyserial is not installed ({e})") from None
     try:
         port = serial.serial_for_url(path, baudrate=baudrate, bytesize=8, parity="N", stopbits=1, timeout=timeout_s,
-                                     write_timeout=max(timeout_s, 0.05))
+                                     write_timeout=max(4 * timeout_s, 0.25))
     except (serial.SerialException, ValueError) as e:
         if sim is not None:
             sim.pty.stop()
