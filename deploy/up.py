@@ -393,6 +393,9 @@ def main(argv: list[str] | None = None) -> int:
     if not 1 <= a.rigs <= 64:
         print("glh up: --rigs: use 1..64", file=sys.stderr)
         return 2
+    if a.seed < 0:  # the children's seeds derive from it
+        print(f"glh up: --seed {a.seed}: use 0 or more", file=sys.stderr)
+        return 2
     if a.port is not None and not 0 <= a.port <= 65535:
         print("glh up: --port: use 0..65535", file=sys.stderr)
         return 2

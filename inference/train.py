@@ -85,6 +85,8 @@ class TrainConfig:
             raise ConfigError(f"force_loss {self.force_loss!r}: use mse or l1")
         if not 0.0 <= self.augment <= 3.0:
             raise ConfigError(f"augment {self.augment}: use 0 (off) to 3")
+        if self.seed < 0:
+            raise ConfigError(f"seed {self.seed}: use 0 or more")
 
 
 @dataclass

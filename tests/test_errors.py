@@ -84,6 +84,13 @@ CASES = [
          "'noskeleton'"),
     case("glove-tactile-port-missing", "glove --source tactile --duration 1 --tactile-port {tmp}/ttyNONE "
          + " ".join(ZENOH), "{tmp}/ttyNONE", "--tactile-port"),
+    *(case(f"{argv.split()[0]}-negative-seed", f"{argv} --seed -1", "seed -1") for argv in (
+        "glove --source synthetic --duration 1 " + " ".join(ZENOH), "sim demos --objects bottleS --grasps 1 --out {tmp}/d",
+        "bench grasp --approach admittance --objects bottleS --attempts 1 --out {tmp}/g",
+        "train --data {demos} --epochs 1 --out {tmp}/x.pt", "up --duration 1 --port 0 --out {tmp}/r")),
+    case("calibrate-baud-zero", "calibrate tactile --port loop:// --weights 50g --out {tmp}/c.toml --baud 0", "--baud 0"),
+    case("glove-tactile-baud-zero", "glove --source tactile --tactile-port loop:// --tactile-baud 0 --duration 1 "
+         + " ".join(ZENOH), "--tactile-baud 0"),
     # fixed elsewhere in the same sweep, driven here too
     case("zenoh-config-missing", "glove --source synthetic --duration 1 --zenoh-config {tmp}/none.json5",
          "--zenoh-config", "{tmp}/none.json5"),

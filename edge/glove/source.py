@@ -71,6 +71,10 @@ class GloveConfig:
             raise ConfigError(f"--max-samples {self.max_samples}: must be positive")
         if self.side not in ("left", "right"):
             raise ConfigError(f"--side {self.side!r}: use left or right")
+        if self.seed < 0:
+            raise ConfigError(f"--seed {self.seed}: use 0 or more")
+        if self.tactile_baud <= 0:
+            raise ConfigError(f"--tactile-baud {self.tactile_baud}: must be positive (the board runs at 921600)")
         if self.source == "axis" and not self.mocap_url:
             raise ConfigError("--source axis needs --mocap-url udp://HOST:PORT or tcp://HOST:PORT")
         if self.source == "tactile" and not self.tactile_port:

@@ -24,7 +24,7 @@ from edge.sim.demos import hold_table, record, run_all, specs
 from edge.sim.scene import build_mjcf
 from edge.sim.world import Randomization
 from protocol import objects as catalogue
-from protocol.errors import GlhError
+from protocol.errors import ConfigError, GlhError
 from protocol.paths import output_dir, output_file
 
 
@@ -96,6 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
     try:
+        if a.cmd != "scene" and a.seed < 0:
+            raise ConfigError(f"--seed {a.seed}: use 0 or more")
         if a.cmd == "scene":
             print(build_mjcf(a.skeleton, a.object, a.profile))
             return 0

@@ -116,6 +116,8 @@ def main(argv: list[str] | None = None) -> int:
             plan.fig_objects = tuple(o for o in ("pitaya", "bottleP") if o in plan.objects) or plan.objects[:2]
         if args.attempts < 1:
             raise ValueError("--attempts must be at least 1")
+        if args.seed < 0:
+            raise ValueError(f"--seed {args.seed}: use 0 or more")
         from edge.hand.profile import load_profile
         from protocol.paths import output_dir, output_file
 
