@@ -1,6 +1,7 @@
 """SIGTERM and Ctrl-C on a running `glh hand` leave the hand in its safe state, announced on the wire."""
 
 import signal
+import subprocess
 import threading
 
 import pytest
@@ -49,3 +50,38 @@ def test_signal_leaves_the_hand_safe(signum):
     assert "hand left in the safe state (open)" in err
     last = next(c for c in reversed(commands) if c.safe)
     assert last.reason == "shutdown" and last.profile == "inspire-right"
+
+
+def test_sigterm_before_the_router_is_there_leaves_the_hand_safe():
+    """Client mode, no router: the hand is commanded safe before the session is opened, and SIGTERM while it
+    waits for the router ends it within 2 s; the simulated hand's own log shows the safe set-point last."""
+    import time
+
+    hand = glh("hand", "--rig", unique_rig(), "--profile", "inspire-right", "--port", "sim://inspire", "--simulated",
+               "--mode", "client", "--connect", f"tcp/127.0.0.1:{free_port()}", "--no-multicast",
+               stderr=subprocess.PIPE)
+    lines: list[str] = []
+    waiting = threading.Event()
+
+    def read() -> None:
+        for line in hand.stderr:
+            lines.append(line)
+            if "opening the Zenoh session" in line:
+                waiting.set()
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        assert waiting.wait(30), "".join(lines)
+        t0 = time.monotonic()
+        hand.send_signal(signal.SIGTERM)
+        hand.wait(10)
+        dt = time.monotonic() - t0
+    finally:
+        if hand.poll() is None:
+            hand.kill()
+    reader.join(5)
+    err = "".join(lines)
+    assert dt <= 2.0, f"{dt:.2f} s"
+    assert "Traceback" not in err
+    assert "safe state (open) commanded" in err  # before the session
+    assert "simulated inspire: stopped; last ANGLE_SET 1000 1000 1000 1000 1000 1000" in err, err
