@@ -206,8 +206,10 @@ class Builder:
                 spheres=[self._sphere(j.length_m / 2, 0.0, 0.0, float(s.force_n[i]), bool(s.pad_valid[i]))],
                 lines=[line]))
         layout = pad_position_m("left" if s.side == "left" else "right")
-        palm = [self._sphere(*map(float, layout[NODE_INDEX[n]]), float(s.force_n[NODE_INDEX[n]]),
-                             bool(s.pad_valid[NODE_INDEX[n]])) for n in PALM_NODES]
+        palm = []
+        for n in PALM_NODES:
+            x, y, z = (float(c) for c in layout[NODE_INDEX[n]])
+            palm.append(self._sphere(x, y, z, float(s.force_n[NODE_INDEX[n]]), bool(s.pad_valid[NODE_INDEX[n]])))
         outline = [layout[NODE_INDEX[n]] for n in ("Hand", "InHandThumb", "Palm1", "Palm2", "Palm3", "Palm4", "Hand")]
         ents.append(m.SceneEntity(
             timestamp=t, frame_id=f"{s.rig}/hand", id="palm", frame_locked=True, spheres=palm,

@@ -142,7 +142,8 @@ def _feature_info(cols: dict[str, np.ndarray], action_names: list[str]) -> dict[
     names = {"observation.state": STATE_NAMES, "observation.tactile": TACTILE_NAMES,
              "observation.pad_valid": list(NODE_NAMES), "observation.bone_length_m": list(NODE_NAMES),
              "action": action_names}
-    info = {k: {"dtype": "float32", "shape": [int(cols[k].shape[1])], "names": names[k]} for k in names}
+    info: dict[str, dict[str, Any]] = {k: {"dtype": "float32", "shape": [int(cols[k].shape[1])], "names": names[k]}
+                                       for k in names}
     info["timestamp"] = {"dtype": "float32", "shape": [1], "names": None}
     for k in INDEX_FEATURES[1:]:
         info[k] = {"dtype": "int64", "shape": [1], "names": None}
@@ -229,8 +230,8 @@ def export_lerobot(src: str | Path | list[str | Path], out_dir: str | Path, acti
                                "data/chunk_index": 0, "data/file_index": 0,
                                "dataset_from_index": index, "dataset_to_index": index + n}
         for k in features:
-            for s, v in _stats(cols[k]).items():
-                row[f"stats/{k}/{s}"] = v
+            for s, stat in _stats(cols[k]).items():
+                row[f"stats/{k}/{s}"] = stat
         row["meta/episodes/chunk_index"] = 0
         row["meta/episodes/file_index"] = 0
         labels = {"rig": info.rig, "number": str(info.number), **info.labels}
@@ -362,8 +363,8 @@ def import_lerobot(src: str | Path, out: str | Path, rig: str = "lerobot", side:
         info = json.loads(info_path.read_text())
     except FileNotFoundError:
         raise ExportError(f"{info_path}: missing (not a LeRobotDataset directory)") from None
-    except (OSError, ValueError) as e:
-        raise ExportError(f"{info_path}: unreadable ({e})") from None
+    except (OSError, ValueError) as err:
+        raise ExportError(f"{info_path}: unreadable ({err})") from None
     version = str(info.get("codebase_version", "?"))
     if not version.startswith("v3"):
         raise ExportError(f"{info_path}: codebase_version {version}; only v3.x datasets are read (convert with "

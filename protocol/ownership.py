@@ -51,7 +51,7 @@ class StreamOwner:
             if owner == publisher:  # require: the owner still holds the token (or no router to ask)
                 return held is None or publisher in held
             silent = self.clock() - self.t_last.get(stream, -float("inf")) >= self.timeout_s
-            lost = bool(held) and owner not in held  # another holds the token, the owner no longer does
+            lost = bool(held and owner not in held)  # another holds the token, the owner no longer does
             if not (silent or lost):
                 return False
         return self._may_hold(held, publisher)

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections import defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from types import SimpleNamespace
 from typing import Any
 
@@ -30,7 +30,7 @@ import numpy as np
 
 from protocol import codec, keys
 from protocol.errors import DecodeError, KeyExprError
-from protocol.messages import Event, Message
+from protocol.messages import Event, Message, message_fields
 from recorder.rrd import RECORDER_TOPIC, batch_of
 
 __all__ = ["decode_batch", "batch_of"]
@@ -46,52 +46,52 @@ def _row_ok_float(a: np.ndarray, lo: float, hi: float) -> np.ndarray:
         return np.isfinite(flat).all(axis=1) & (flat >= lo).all(axis=1) & (flat <= hi).all(axis=1)
 
 
-def _ints(values: list[Any], m: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+def _ints(values: list[Any], m: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     if not all(type(v) is int for v in values):
         raise _Reject
     a = np.array(values, np.int64)
     return a, (a >= m["lo"]) & (a <= m["hi"])
 
 
-def _floats(values: list[Any], m: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+def _floats(values: list[Any], m: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     if not all(type(v) in (int, float) for v in values):
         raise _Reject
     a = np.array(values, np.float64)
     return a, _row_ok_float(a, m["lo"], m["hi"])
 
 
-def _bools(values: list[Any], m: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+def _bools(values: list[Any], m: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     if not all(type(v) is bool for v in values):
         raise _Reject
     return np.array(values, bool), np.ones(len(values), bool)
 
 
-def _texts(values: list[Any], m: dict[str, Any]) -> tuple[list[str], np.ndarray]:
+def _texts(values: list[Any], m: Mapping[str, Any]) -> tuple[list[str], np.ndarray]:
     ok = np.array([type(v) is str and len(v) <= m["max_len"] and (m["choices"] is None or v in m["choices"])
                    for v in values], bool)
     return values, ok
 
 
-def _masks(values: list[Any], m: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+def _masks(values: list[Any], m: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     if not all(type(v) is int and 0 <= v < (1 << m["n"]) for v in values):
         raise _Reject
     a = np.array(values, np.int64)
     return ((a[:, None] >> np.arange(m["n"])) & 1).astype(bool), np.ones(len(values), bool)
 
 
-def _passthrough(values: list[Any], m: dict[str, Any]) -> tuple[list[Any], np.ndarray]:
+def _passthrough(values: list[Any], m: Mapping[str, Any]) -> tuple[list[Any], np.ndarray]:
     """strings, ints and labels: rare fields (events, actuator names); one row each via the codec's rules."""
     return values, np.ones(len(values), bool)
 
 
 #: field kind (protocol.messages metadata) -> column builder (values -> column, per-row ok)
-BUILDERS: dict[str, Callable[[list[Any], dict[str, Any]], tuple[Any, np.ndarray]]] = {
+BUILDERS: dict[str, Callable[[list[Any], Mapping[str, Any]], tuple[Any, np.ndarray]]] = {
     "int": _ints, "float": _floats, "bool": _bools, "text": _texts, "mask": _masks,
     "strings": _passthrough, "ints": _passthrough, "labels": _passthrough,
 }
 
 
-def _arrays(values: list[Any], m: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+def _arrays(values: list[Any], m: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     """Same-length float32 blobs -> (N, *shape); the shape's leading None is inferred."""
     if not all(type(v) is bytes for v in values):
         raise _Reject
@@ -120,7 +120,7 @@ def decode_batch(key: str, payloads: list[bytes]) -> tuple[list[SimpleNamespace]
         return [], [(i, str(e)) for i in range(len(payloads))]
     if cls is None:
         return [], [(i, "no message type on this key") for i in range(len(payloads))]
-    fields = dataclasses.fields(cls)
+    fields = message_fields(cls)
     names = {f.name for f in fields} | {"schema", "v"}
     required = {f.name for f in fields
                 if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING}
@@ -166,8 +166,10 @@ def _columns(cls: type[Message], fields: tuple[dataclasses.Field, ...], rows: li
     try:
         for f in fields:
             m = f.metadata
-            if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING:
-                dflt = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            if f.default is not dataclasses.MISSING:
+                values = [o.get(f.name, f.default) for _i, o in rows]
+            elif f.default_factory is not dataclasses.MISSING:
+                dflt = f.default_factory()
                 values = [o.get(f.name, dflt) for _i, o in rows]
             else:
                 values = [o[f.name] for _i, o in rows]
@@ -175,7 +177,8 @@ def _columns(cls: type[Message], fields: tuple[dataclasses.Field, ...], rows: li
             cols[f.name], row_ok = build(values, m)
             ok &= row_ok
         first = SimpleNamespace(**{k: v[0] for k, v in cols.items()})
-        cls.check(first)  # type: ignore[arg-type] - cross-field rules: shapes are equal within a group
+        # the cross-field rules read attributes only, so they run on a row of the columns as it is
+        cls.check(first)  # type: ignore[arg-type]
     except (_Reject, ValueError, TypeError, IndexError):
         return None, index.tolist()
     if ok.all():

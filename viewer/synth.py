@@ -62,6 +62,8 @@ def write_session(path: str | Path, duration_s: float = 60.0, rig: str = "demo",
         for i in range(int(duration_s * RATE_HZ)):
             msgs = src.step(T0_NS + int(i * 1e9 / RATE_HZ))
             sample = msgs[-1]
+            if not isinstance(sample, GloveSample):  # a synthetic tick ends with its sample
+                raise TypeError(f"the synthetic source's tick ended with a {type(sample).__name__}")
             for m in msgs:
                 put(m)
             if targets and prev is not None:  # the target of a sample is known once the next one is

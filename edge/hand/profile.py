@@ -49,7 +49,7 @@ import re
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Any, Literal, TypeVar, get_args
 
 import numpy as np
 
@@ -60,8 +60,9 @@ from protocol.topology import FINGER_OF, FINGERS, NODE_INDEX, NODE_NAMES, NUM_NO
 PROFILE_DIR = Path(__file__).parent / "profiles"
 Kind = Literal["underactuated", "full"]
 SafeState = Literal["hold", "open"]
-KINDS: tuple[str, ...] = get_args(Kind)
-SAFE_STATES: tuple[str, ...] = get_args(SafeState)
+KINDS: tuple[Kind, ...] = get_args(Kind)
+SAFE_STATES: tuple[SafeState, ...] = get_args(SafeState)
+C = TypeVar("C", bound=str)  # one of a tuple of choices
 FINGER_NAMES: tuple[str, ...] = tuple(FINGERS)  # thumb index middle ring pinky palm
 MAX_ACTUATORS = NUM_NODES  # the action space never exceeds the human hand's
 #: the driver_index range of each driver (its own slot / id space; checked against the profile's `driver`)
@@ -262,10 +263,7 @@ class _Reader:
 
     def number(self, data: dict, table: str, key: str, default: Any = ..., lo: float = -np.inf,
                hi: float = np.inf) -> float:
-        v = self.get(data, table, key, (int, float), default)
-        if v is None:
-            return v
-        v = float(v)
+        v = float(self.get(data, table, key, (int, float), default))
         if not np.isfinite(v) or not lo <= v <= hi:
             raise self.fail(table, key, f"{v} outside [{lo}, {hi}]")
         return v
@@ -276,7 +274,7 @@ class _Reader:
             raise self.fail(table, key, f"{'empty' if not v.strip() else f'longer than {TEXT_MAX} characters'}")
         return v
 
-    def choice(self, data: dict, table: str, key: str, choices: tuple[str, ...], default: Any = ...) -> str:
+    def choice(self, data: dict, table: str, key: str, choices: tuple[C, ...], default: Any = ...) -> C:
         v = self.get(data, table, key, str, default)
         if v not in choices:
             raise self.fail(table, key, f"{v!r} is not one of {', '.join(choices)}")

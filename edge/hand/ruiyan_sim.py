@@ -177,5 +177,8 @@ def demo() -> None:
     with SimRuiyanHand([1, 2], channel="demo") as sim, can.Bus(interface="virtual", channel="demo") as bus:
         bus.send(can.Message(arbitration_id=1, data=ry.position_frame(2048, 1000, 1000), is_extended_id=False))
         msg = bus.recv(1.0)
-        print(hex(msg.arbitration_id), bytes(msg.data).hex(" "), ry.decode_reply(msg.arbitration_id, msg.data))
+        if msg is None:
+            raise SystemExit("no reply from the simulated hand within 1 s")
+        data = bytes(msg.data)
+        print(hex(msg.arbitration_id), data.hex(" "), ry.decode_reply(msg.arbitration_id, data))
         del sim
