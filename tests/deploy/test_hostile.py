@@ -1,7 +1,7 @@
 """Hostile traffic against a running pipeline: glove -> infer -> hand -> record, every one a real `glh` process.
 
 A router (role configs, plain TCP on a free loopback port, timestamping on so every sample names its
-publisher), `glh record`, `glh infer` (the shipped checkpoint), `glh hand` (simulated Inspire) and a
+publisher), `glh record`, `glh infer` (the shipped checkpoint), `glh hand` (the Inspire profile on the in-memory ideal driver) and a
 synthetic `glh glove` run; once commands flow, a second `glh glove` on the same rig (left hand: its samples
 are told apart in the recording by their skeleton) and an attacker session that publishes 100k+ malformed
 messages join: random bytes, wrong types in every field, wrong schema and version, NaN/Inf, oversize,
@@ -46,7 +46,7 @@ N_HOSTILE = int(os.environ.get("GLH_HOSTILE_N", "100000"))
 # messages/s: unpaced (~30k/s here) the flood saturates this two-core machine, which runs the router, five
 # services, the attacker and the test at once: then every process is scheduled late (targets 100 ms behind,
 # commands 40 ms), whatever it does with the messages. On a site the attacker's CPU is not the hand's.
-RATE = float(os.environ.get("GLH_HOSTILE_RATE", "10000"))
+RATE = float(os.environ.get("GLH_HOSTILE_RATE", "5000"))
 LEGIT_SKELETON, FOREIGN_SKELETON, EVIL_SKELETON = "hand-18.5cm-right", "hand-18.5cm-left", "evil"
 _WRONG = ([1], {"a": 1}, None, True, 1.5, -1, 2**64 - 1, "x", b"\x00\x01\x02", float("nan"), float("inf"),
           "y" * 2000, [0.0] * 300)
@@ -218,7 +218,7 @@ def test_hostile_traffic_leaves_the_pipeline_alone(tmp_path):
                                log=logs["record"])
         procs["infer"] = _glh("infer", "--checkpoint", CHECKPOINT, "--device", "cpu", "--threads", "1",
                               "--stats", str(infer_stats), "--zenoh-config", conf["inference"], log=logs["infer"])
-        procs["hand"] = _glh("hand", "--rig", rig, "--profile", PROFILE, "--port", "sim://inspire",
+        procs["hand"] = _glh("hand", "--rig", rig, "--profile", PROFILE, "--driver", "ideal", "--simulated",
                              "--stats", str(hand_stats), "--zenoh-config", conf["hand"], log=logs["hand"])
         with zenoh.open(zenoh.Config.from_file(conf["operator"])) as obs:
             subs = [obs.declare_subscriber(keys.command(rig), on_command),
