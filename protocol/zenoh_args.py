@@ -221,7 +221,8 @@ def open_session(args: argparse.Namespace, router: bool = False, stop: threading
     if "error" in box:
         e = box["error"]
         if isinstance(e, zenoh.ZError):
-            raise SessionError(f"cannot open the Zenoh session: {zenoh_error_line(e)} "
+            raise SessionError(f"cannot open the Zenoh session (listen {_endpoints(conf, 'listen/endpoints')}; "
+                               f"connect {_endpoints(conf, 'connect/endpoints')}): {zenoh_error_line(e)} "
                                f"(see --listen / --connect / --zenoh-config)") from None
         raise e  # type: ignore[misc]
     shutdown.started()

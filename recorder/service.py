@@ -311,7 +311,7 @@ def run(cfg: RecordConfig, zargs: argparse.Namespace, stop: threading.Event | No
     session = _Session(cfg)
     failure: RecorderError | None = None
     try:
-        with open_session(zargs) as z:
+        with open_session(zargs, stop=stop, timeout_s=cfg.duration_s) as z:  # --duration holds without a router too
             sub = z.declare_subscriber(cfg.keys, on_sample)
             # subscribed: tell supervisors (`glh up`) they may start what must be recorded from its first message
             token = z.liveliness().declare_token(keys.alive(cfg.rig or "all", "recorder"))
