@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib
 import sys
+import threading
 
 from protocol.errors import GlhError
 
@@ -68,7 +69,40 @@ def main(argv: list[str] | None = None) -> int:
         from deploy.procs import die_with_parent
 
         die_with_parent()
-    argv = sys.argv[1:] if argv is None else argv
+        rc = _main(sys.argv[1:])
+        _exit_now_if_stopped(rc)
+        return rc
+    return _main(argv)
+
+
+def _exit_now_if_stopped(rc: int) -> None:
+    """After Ctrl-C / SIGTERM, end the process without tearing every module down.
+
+    The command has finished its own clean-up (sessions closed, files finalised, hands safe);
+    what is left is the interpreter's teardown of torch, onnxruntime and zenoh, which took 0.5 s
+    and up to 6 s on a loaded machine: too long for "stops within 2 s". Exit handlers still run;
+    only when no other non-daemon thread is still running.
+    """
+    from protocol import shutdown
+
+    stop = shutdown.installed()
+    if stop is None or not stop.is_set():
+        return
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+        return
+    import atexit
+    import os
+
+    atexit._run_exitfuncs()  # logging, rerun and multiprocessing clean-up
+    for f in (sys.stdout, sys.stderr):
+        try:
+            f.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(rc)
+
+
+def _main(argv: list[str]) -> int:
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(usage())
         return 0
