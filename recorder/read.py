@@ -273,20 +273,34 @@ class _File:
         end = o + 9 + _U64.unpack_from(mm, o + 1)[0]
         return end if end <= len(mm) else None
 
+    def _plausible(self, mm: mmap.mmap, o: int) -> bool:
+        """A record starts at o: a chunk whose header is consistent, or a record followed by another one."""
+        end = self._fits(mm, o)
+        if end is None:
+            return False
+        if mm[o] == Opcode.CHUNK:
+            try:
+                self._chunk_header(mm, o, end)
+                return True
+            except _Bad:
+                return False
+        return end == len(mm) - len(MCAP_MAGIC) or self._fits(mm, end) is not None
+
     def _resync(self, mm: mmap.mmap, o: int) -> int | None:
-        """The next offset >= o where two records in a row parse (or one ends the file's data), else None."""
+        """The next offset >= o where a record plausibly starts, else None: any record within 64 KiB of o
+        (byte by byte), beyond that only chunks (found with a C-speed search for their opcode)."""
         n = len(mm)
+        window = min(n - 9, o + 65536)
+        while o < window:
+            if self._plausible(mm, o):
+                return o
+            o += 1
         while o < n - 9:
-            end = self._fits(mm, o)
-            if end is not None:
-                if mm[o] == Opcode.CHUNK:
-                    try:
-                        self._chunk_header(mm, o, end)
-                        return o
-                    except _Bad:
-                        pass
-                elif end == n - len(MCAP_MAGIC) or self._fits(mm, end) is not None:
-                    return o
+            o = mm.find(bytes([Opcode.CHUNK]), o, n - 9)
+            if o < 0:
+                return None
+            if self._plausible(mm, o):
+                return o
             o += 1
         return None
 
@@ -325,7 +339,8 @@ class _File:
         elif self.chunks:
             t0 = self.chunks[-1].t_end_ns
         self._tail = o  # a truncated chunk starts here: its readable prefix is salvaged when reading
-        self._damaged(Damage(self.path, o, len(mm) - o, "the file ends inside a record (truncated)", t0, t1, None))
+        self._damaged(Damage(self.path, o, len(mm) - o, "no readable record from here to the end: truncated or "
+                             "overwritten", t0, t1, None))
 
     def _scan(self) -> None:
         self._tail = None

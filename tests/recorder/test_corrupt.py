@@ -162,3 +162,23 @@ def test_garbage_in_a_directory_is_skipped_with_one_line(corpus: dict, tmp_path:
     rec = Recording(tmp_path)
     assert [f.path.name for f in rec.files] == ["a.mcap"] and len(rec.unreadable) == 1
     assert any("b.mcap is not an MCAP" in r.getMessage() for r in caplog.records)
+
+
+def test_overwritten_region_across_chunks_reads_the_chunks_after(corpus: dict, tmp_path: Path) -> None:
+    """20 kB of garbage over a chunk boundary (headers included): the reader resyncs on the next chunk."""
+    good = corpus["dir"] / "good.mcap"
+    f = _File(good)
+    a, b = f.chunks[2], f.chunks[3]
+    data = bytearray(good.read_bytes())
+    start = a.end - 10_000
+    data[start:start + 20_000] = os.urandom(20_000)
+    assert start + 20_000 > b.offset  # the next chunk's header is overwritten too
+    bad = tmp_path / "over.mcap"
+    bad.write_bytes(bytes(data))
+    rec = Recording(bad)
+    n = sum(1 for _ in rec.raw_messages("**"))
+    dmg = rec.check()
+    assert dmg and all(d.offset >= a.offset for d in dmg)
+    later = sum(c.messages for c in f.chunks[4:])
+    earlier = sum(c.messages for c in f.chunks[:2])
+    assert earlier + later <= n < corpus["total"]  # everything outside the two hit chunks is read
