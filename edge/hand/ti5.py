@@ -8,7 +8,8 @@ Frames (from the vendor's ROS SDK, details inferred):
 6 × (angle byte, 00). The batch frame has no force limit and the hand sends
 no reply, so the driver is open loop: read() reports the last set-points with
 status STATUS_UNMEASURED and 0 N, flagged as echoed (position_measured and
-force_measured False; stale once the last write is older than stale_after_s),
+force_measured False; when idle, read() writes the last frame again once it is older than
+stale_after_s, so the echo is never older than that and a lost port is noticed),
 and the controller enforces the force ceiling from the glove's pads alone.
 Faults it can see: a write that fails or is short (retried, then DriverError);
 bytes from a hand that should never answer are discarded and counted.
@@ -99,7 +100,9 @@ class Ti5Driver(HandDriver):
         sp, _ = self.checked(setpoint, force_limit_n)
         for s, v in zip(self.slots, np.rint(sp).clip(0, 255), strict=True):
             self.angles[s] = int(v)
-        frame = batch_frame(self.angles)
+        self._write(batch_frame(self.angles))
+
+    def _write(self, frame: bytes) -> None:
         self._drain()
         last: Exception | None = None
         for attempt in range(self.config.retries + 1):
@@ -118,6 +121,10 @@ class Ti5Driver(HandDriver):
 
     def read(self) -> DriverState:
         c = self.profile.num_actuators
+        if self.t_write_ns and self.now_ns() - self.t_write_ns > self.config.stale_s * 1e9:
+            # idle: the last frame again (the same angles: no motion), so the echo is at most one period old and
+            # a port that went away is noticed now, not at the next command
+            self._write(batch_frame(self.angles))
         pos = np.array([self.angles[s] for s in self.slots], float)
         stale = self.now_ns() - self.t_write_ns > self.config.stale_s * 1e9
         return DriverState(self.t_write_ns, pos, np.zeros(c), (STATUS_UNMEASURED,) * c, (0,) * c,

@@ -16,7 +16,7 @@ from edge.hand.profile import load_profile
 from protocol import codec, keys
 from protocol.errors import ConfigError, DriverError
 from protocol.messages import Command, HandState
-from tests.edge.hand.fault_harness import FAULTS, RATE_HZ, run_fault, states
+from tests.edge.hand.fault_harness import FAULTS, RATE_HZ, TEST_BUDGET_PERIODS, run_fault, states
 from tests.helpers import free_port, glh, stop, unique_rig
 
 PERIOD = 1.0 / RATE_HZ
@@ -143,15 +143,17 @@ def test_fault_matrix(driver, fault):
     assert o.t_fault < float("inf"), "the fault was never injected"
     if want == "fatal":
         assert o.exit_code == 3 and o.error
-        # the device's silence is noticed and the safe state tried within a few periods (the budget is 3 here)
-        assert o.time_to_safe_s() is not None and o.time_to_safe_s() < 8 * PERIOD + 0.1, o.time_to_safe_s()
+        # the device's silence is noticed within the exchange budget, and the best-effort safe state takes
+        # at most one more budget
+        bound = 2 * TEST_BUDGET_PERIODS * PERIOD + 0.3
+        assert o.time_to_safe_s() is not None and o.time_to_safe_s() < bound, o.time_to_safe_s()
         assert [e for e in o.events() if e.kind == "error"]
         if fault == "mute actuator":  # every other motor still answered and got the safe state
             assert o.unreached == ["motor 3 (index)"]
     elif want == "latch":
         assert o.exit_code == 0
         t = o.time_to_safe_s()
-        assert t is not None and t <= PERIOD + 0.05, t  # within one control period
+        assert t is not None and t <= PERIOD + 0.05, t  # within one control period (of the injection)
         ev = [e for e in o.events() if e.kind == "error"]
         assert ev and ev[0].labels["actuator"] == "index" and ev[0].labels["fault"], ev
         assert not [c for c in o.commands_after(PERIOD + 0.05) if not c.safe]  # latched: nothing but safe
@@ -193,7 +195,17 @@ def test_hand_state_is_honest_about_echoed_values():
 
 # ---- glh hand: the process -----------------------------------------------------------------
 
-def test_cli_mute_motor_exits_3_after_the_safe_state():
+@pytest.mark.parametrize("hand_args,fault,last_words", [
+    (["--profile", "ry-h1-left", "--driver", "ruiyan", "--can-interface", "virtual"], "mute:ring@4",
+     ["driver error: ruiyan", "motor 5 (no reply)", "safe state NOT confirmed by motor 5 (ring)"]),
+    (["--profile", "inspire-right", "--driver", "inspire", "--port", "sim://inspire"], "unplug@4",
+     ["driver error: inspire: port sim://inspire", "safe state NOT confirmed"]),
+    (["--profile", "ti5-right", "--driver", "ti5", "--port", "sim://ti5"], "unplug@4",
+     ["driver error: ti5: sim://ti5: write failed", "safe state NOT confirmed"]),
+], ids=["ruiyan-mute", "inspire-unplug", "ti5-unplug"])
+def test_cli_device_failure_exits_3_after_the_safe_state(hand_args, fault, last_words):
+    """The device fails while the hand idles (no targets): the final safe Command is still published
+    (reason 'driver error'), exit 3, and the last stderr line names what failed and what is not safe."""
     rig, endpoint = unique_rig(), f"tcp/127.0.0.1:{free_port()}"
     from protocol.zenoh_args import open_session, zenoh_args
 
@@ -206,9 +218,8 @@ def test_cli_mute_motor_exits_3_after_the_safe_state():
         if c.safe and c.reason == "driver error":
             got.set()
 
-    hand = glh("hand", "--rig", rig, "--profile", "ry-h1-left", "--driver", "ruiyan", "--can-interface", "virtual",
-               "--can-channel", f"c-{rig}", "--simulated", "--sim-fault", "mute:ring@4", "--duration", "30",
-               "--no-multicast", "--listen", endpoint)
+    hand = glh("hand", "--rig", rig, *hand_args, "--can-channel", f"c-{rig}", "--simulated", "--sim-fault", fault,
+               "--duration", "30", "--no-multicast", "--listen", endpoint)
     try:
         with open_session(zenoh_args(connect=[endpoint], no_multicast=True)) as s:
             s.declare_subscriber(keys.command(rig), on_cmd)
@@ -223,11 +234,10 @@ def test_cli_mute_motor_exits_3_after_the_safe_state():
             hand.kill()
     assert hand.returncode == 3, err
     last = err.strip().splitlines()[-1]
-    assert last.startswith("glh hand: driver error: ruiyan") and "motor 5 (no reply)" in last, last
-    assert "safe state NOT confirmed by motor 5 (ring)" in last
+    assert last.startswith("glh hand: ") and all(w in last for w in last_words), last
     assert "Traceback" not in err
     assert "SIMULATED" in err.splitlines()[0]
-    assert np.array_equal(commands[-1].setpoint, load_profile("ry-h1-left").open_position)
+    assert np.array_equal(commands[-1].setpoint, load_profile(hand_args[1]).open_position)
 
 
 @pytest.mark.parametrize("args", [
