@@ -1,7 +1,8 @@
 """The corrupt-MCAP matrix: (truncated, 64 bytes flipped mid-chunk, garbage, empty) x (glh view --save,
-glh train, glh glove --source replay, glh record recover, glh record info, the Recording API). Damaged files: everything readable is used,
-one warning line per damaged range, exit 0. Unreadable files: one line naming the file, non-zero exit. Never a
-traceback."""
+glh train, glh glove --source replay, glh record recover, glh record info, the Recording API).
+
+Damaged files: everything readable is used, one warning line per damaged range, exit 0. Unreadable files:
+one line naming the file, non-zero exit. Never a traceback."""
 
 from __future__ import annotations
 
