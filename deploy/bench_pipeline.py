@@ -37,6 +37,7 @@ import numpy as np
 
 from deploy.procs import free_port, spawn_glh, stop_all
 from protocol import codec, keys
+from protocol.errors import ConfigError
 from protocol.messages import Command, GloveSample, Target
 from protocol.zenoh_args import Mode, open_session, zenoh_args
 
@@ -341,6 +342,11 @@ def main(argv: list[str] | None = None) -> int:
     if a.load_publisher:
         return load_publisher_main(a.load_publisher, a.load_rigs, a.load_seconds)
     skip = {x for x in a.skip.split(",") if x}
+    if skip - {"pingpong", "pipeline", "load"}:
+        raise ConfigError(f"--skip {a.skip}: use a comma list of pingpong, pipeline, load")
+    if a.checkpoint:  # before the ping-pong, not when the pipeline part starts
+        from inference.checkpoint import load_checkpoint
+        load_checkpoint(a.checkpoint)
     figures: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="glh-pipe-") as tmp:
         _LOGS = a.logs or Path(tmp)

@@ -28,6 +28,8 @@ import torch
 
 from inference.fast import Predictor, make_predictor, onnx_available
 from inference.model import GraspModel, TKSTGNConfig, build_model, parameter_count
+from protocol.errors import ConfigError
+from protocol.paths import positive_ints
 
 TARGET_P50_MS = 0.3
 TARGET_WINDOWS_PER_S = 3000.0
@@ -125,8 +127,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="seconds per latency and per throughput sweep of one backend (default: 4)")
     p.add_argument("--json", metavar="FILE", help="write the figures as flat JSON")
     args = p.parse_args(argv)
+    if args.threads < 1:
+        raise ConfigError(f"--threads {args.threads}: use 1 or more")
+    batches = positive_ints(args.batches, "--batches", "1,32,256")
     torch.set_num_threads(args.threads)
-    batches = [int(b) for b in args.batches.split(",") if b]
     if args.checkpoint:
         from inference.checkpoint import load_model
 

@@ -1,4 +1,4 @@
-"""Output paths checked before the work, so a bad `--out` / `--json` is one line up front, not a traceback at the end.
+"""Output paths (and list flags) checked before the work: a bad `--out` / `--json` is one line up front, not a traceback at the end.
 
     python -c "from protocol.paths import output_file; output_file('/proc/x.json', '--json')"
 
@@ -53,3 +53,14 @@ def output_dir(path: str | Path, flag: str) -> Path:
         raise ConfigError(f"{flag} {path}: {blocker} is a file, not a folder; choose another path")
     _probe(path, flag, path)
     return path
+
+
+def positive_ints(text: str, flag: str, example: str) -> list[int]:
+    """'1,32,256' -> [1, 32, 256]; anything else (empty, not a number, < 1) is one ConfigError naming the flag."""
+    try:
+        values = [int(float(x)) for x in text.split(",") if x.strip()]
+    except ValueError:
+        values = []
+    if not values or min(values) < 1:
+        raise ConfigError(f"{flag} {text!r}: use comma-separated whole numbers >= 1, e.g. {example}")
+    return values

@@ -227,11 +227,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from protocol.paths import positive_ints
+
     args = build_parser().parse_args(argv)
     if args.publisher:
         return publisher_main(args.publisher, args.congestion if args.congestion != "both" else "block")
     deadline = time.monotonic() + args.max_s
-    rates = sorted(int(float(r)) for r in args.rates.split(","))
+    rates = sorted(positive_ints(args.rates, "--rates", "20000,40000,80000"))
     figures: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="glh-bench-") as tmp:
         tmpd = Path(tmp)

@@ -91,6 +91,12 @@ CASES = [
     case("calibrate-baud-zero", "calibrate tactile --port loop:// --weights 50g --out {tmp}/c.toml --baud 0", "--baud 0"),
     case("glove-tactile-baud-zero", "glove --source tactile --tactile-port loop:// --tactile-baud 0 --duration 1 "
          + " ".join(ZENOH), "--tactile-baud 0"),
+    case("bench-inference-batches-zero", "bench inference --batches 0", "--batches"),
+    case("bench-inference-threads-zero", "bench inference --threads 0", "--threads"),
+    case("bench-recorder-rates-not-numbers", "bench recorder --rates fast", "--rates", "'fast'"),
+    case("bench-pipeline-skip-unknown", "bench pipeline --skip everything", "--skip"),
+    case("bench-pipeline-checkpoint-missing", "bench pipeline --checkpoint {tmp}/none.pt", "{tmp}/none.pt"),
+    case("bench-view-minutes-negative", "bench view --minutes -1", "--minutes"),
     # fixed elsewhere in the same sweep, driven here too
     case("zenoh-config-missing", "glove --source synthetic --duration 1 --zenoh-config {tmp}/none.json5",
          "--zenoh-config", "{tmp}/none.json5"),

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -37,6 +38,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="also run `rerun rrd verify` on the result (~2 min for 10 min)")
     p.add_argument("--json", type=Path, metavar="FILE", help="write the figures as flat JSON")
     a = p.parse_args(argv)
+    if not a.minutes > 0:
+        print(f"glh bench view: --minutes {a.minutes:g}: must be positive", file=sys.stderr)
+        return 2
     tag = f"{a.minutes:g}min"
     out: dict[str, float | int | bool] = {}
     with tempfile.TemporaryDirectory(prefix="glh-bench-view-") as d:
