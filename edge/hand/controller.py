@@ -156,10 +156,10 @@ class Inbox:
         self.target_seq = -1  # seq of the newest accepted target (of the followed source)
         # failover between inference hosts (targets attributed to their publishing session, see offer(source=))
         self.followed: str | None = None
-        self.pending: tuple[Target, str, float] | None = None  # (standby target, its source, deadline)
+        self.pending: tuple[Target, str | None, float] | None = None  # (standby target, its source, deadline)
         self.last_capture_ns = -1  # t_capture_ns of the newest accepted target
-        self.standby: Counter[str] = Counter()
-        self.switches: list[tuple[float, str | None, str]] = []  # (monotonic time, from, to)
+        self.standby: Counter[str | None] = Counter()
+        self.switches: list[tuple[float, str | None, str | None]] = []  # (monotonic time, from, to)
         # require_source: the publishers attributed to the inference role; on_unattributed(source) is called for
         # every target from anyone else (the attribution refreshes its view: a new inference host is let in)
         self.attributed: frozenset[str] = frozenset()
@@ -182,7 +182,8 @@ class Inbox:
             return False
         return True
 
-    def offer(self, key: str, payload: bytes, kind: type[Message], source: str | None = None) -> bool:
+    def offer(self, key: str, payload: bytes, kind: type[Target] | type[GloveSample],
+              source: str | None = None) -> bool:
         """Decode + validate one payload for `kind` (Target or GloveSample); True when kept.
 
         `source` names the session that published it (its Zenoh id). Samples: see the class docstring.
@@ -394,6 +395,16 @@ POLICY_TABLE: dict[str, PolicyFn] = {"model": model_policy, "admittance": admitt
 class ProfileArrays:
     """The (C,) views of a (frozen) HandProfile, computed once: the profile rebuilds them on every access,
     which cost the control step half its time. Read-only."""
+
+    lo: np.ndarray  # (C,) each, set from the profile's fields of the same names below
+    hi: np.ndarray
+    open_position: np.ndarray
+    closed_position: np.ndarray
+    direction: np.ndarray
+    force_ceiling_n: np.ndarray
+    force_max_n: np.ndarray
+    max_step: np.ndarray
+    blocked: np.ndarray
 
     def __init__(self, profile: HandProfile):
         self.gamma_theta, self.gamma_h = profile.gamma_theta, profile.gamma_h

@@ -137,7 +137,8 @@ def _serve(cfg: HandConfig, ctl_cfg: ControllerConfig, profile, driver: HandDriv
             seq[key] += 1
             pubs[key].put(codec.encode(msg, validate=False))  # built (validated) by the loop just now
 
-    def on(kind: type[Message]):  # attributed to the publishing session when it stamps (timestamping on)
+    # attributed to the publishing session when it stamps (timestamping on)
+    def on(kind: type[Target] | type[GloveSample]):
         def cb(s) -> None:
             try:
                 inbox.offer(str(s.key_expr), s.payload.to_bytes(), kind, source=publisher_id(s))
