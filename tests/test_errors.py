@@ -97,6 +97,8 @@ CASES = [
     case("bench-pipeline-skip-unknown", "bench pipeline --skip everything", "--skip"),
     case("bench-pipeline-checkpoint-missing", "bench pipeline --checkpoint {tmp}/none.pt", "{tmp}/none.pt"),
     case("bench-view-minutes-negative", "bench view --minutes -1", "--minutes"),
+    case("glove-unknown-object", "glove --source synthetic --duration 1 --objects noobject " + " ".join(ZENOH),
+         "--objects", "'noobject'"),
     # fixed elsewhere in the same sweep, driven here too
     case("zenoh-config-missing", "glove --source synthetic --duration 1 --zenoh-config {tmp}/none.json5",
          "--zenoh-config", "{tmp}/none.json5"),

@@ -73,6 +73,12 @@ class GloveConfig:
             raise ConfigError(f"--side {self.side!r}: use left or right")
         if self.seed < 0:
             raise ConfigError(f"--seed {self.seed}: use 0 or more")
+        from protocol import objects as catalogue
+
+        try:
+            catalogue.select(self.objects)
+        except ValueError as e:
+            raise ConfigError(f"--objects: {e}") from None
         if self.tactile_baud <= 0:
             raise ConfigError(f"--tactile-baud {self.tactile_baud}: must be positive (the board runs at 921600)")
         if self.source == "axis" and not self.mocap_url:
