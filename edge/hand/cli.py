@@ -33,7 +33,10 @@ from protocol.shutdown import stop_on_signals
 from protocol.zenoh_args import add_zenoh_args
 
 EPILOG = ("examples:\n" + "\n".join(line for line in (__doc__ or "").splitlines() if line.startswith("    glh hand"))
-          + "\n\nsubcommands: `glh hand profiles` lists the shipped profiles; `glh hand check PROFILE` explains one.\n"
+          + "\n\nsubcommands: `glh hand profiles` lists the shipped profiles; `glh hand check PROFILE` explains one;\n"
+            "`glh hand probe --driver D --port P` asks a connected hand who it is and where it stands (no motion).\n"
+            "exit status: 0 clean stop (hand left safe), 2 bad command line or profile, 3 the device failed\n"
+            "(the safe state went to every actuator that still answered).\n"
             "simulated devices (only when named, and a real hand's profile on one needs --simulated): "
             "--port sim://inspire, --port sim://ti5, --can-interface virtual (ruiyan)")
 
