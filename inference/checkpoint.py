@@ -145,6 +145,9 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
             bad = int((~torch.isfinite(v)).sum())
             raise CheckpointError(f"{path}: tensor {name!r} holds NaN/inf ({bad} of {v.numel()} values); "
                                   f"the training diverged: retrain (a lower --lr, or an earlier epoch's checkpoint)")
+        if name.endswith("_std") and isinstance(v, torch.Tensor) and bool((v <= 0).any()):
+            raise CheckpointError(f"{path}: normalisation {name!r} has {int((v <= 0).sum())} value(s) <= 0 (the "
+                                  f"inputs are divided by it; glh train floors it above 0): retrain")
     return ck
 
 

@@ -44,6 +44,7 @@ CASES = [
       for cmd, argv in (("infer", "infer " + " ".join(ZENOH)), ("eval", "eval --data {demos}"))),
     case("bench-grasp-config-is-a-string", "bench grasp --approach tk-stgn --objects bottleS --attempts 1 --jobs 1 "
          "--out {tmp}/g --checkpoint {strcfg}", "{strcfg}", "'config'"),
+    case("eval-zero-normalisation-std", "eval --data {demos} --checkpoint {zerostd}", "{zerostd}", "'x_std'"),
     case("infer-checkpoint-missing", "infer --checkpoint {tmp}/none.pt " + " ".join(ZENOH), "{tmp}/none.pt"),
     case("eval-checkpoint-is-a-folder", "eval --data {demos} --checkpoint {tmp}", "{tmp}", "directory"),
     case("bench-grasp-checkpoint-missing", "bench grasp --approach tk-stgn --objects bottleS --attempts 1 "
@@ -129,12 +130,16 @@ def inputs(tmp_path_factory) -> dict[str, str]:
         w.view(-1)[3] = float("nan")  # as a diverged training leaves it: a consistent file, NaN inside
     save_checkpoint(make_checkpoint(model, ck["provenance"], ck.get("train")), tmp / "nan.pt")
     save_checkpoint({**ck, "config": "tk-stgn"}, tmp / "strcfg.pt")
+    model = model_from_checkpoint(ck, SHIPPED)
+    with torch.no_grad():
+        model.state_dict()["x_std"][:, 3] = 0.0  # every force std zeroed: each window would be NaN
+    save_checkpoint(make_checkpoint(model, ck["provenance"], ck.get("train")), tmp / "zerostd.pt")
     (tmp / "bad.toml").write_text("not toml [[ and not mcap\n")
     r = subprocess.run([sys.executable, "-m", "deploy.cli", "sim", "demos", "--objects", "bottleS", "--grasps", "1",
                         "--demonstrators", "hand-18.5cm-right", "--jobs", "1", "--no-progress", "--out",
                         str(tmp / "demos")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
-    return {"tmp": str(tmp), "nan": str(tmp / "nan.pt"), "nan_tensor": name, "strcfg": str(tmp / "strcfg.pt"),
+    return {"tmp": str(tmp), "nan": str(tmp / "nan.pt"), "zerostd": str(tmp / "zerostd.pt"), "nan_tensor": name, "strcfg": str(tmp / "strcfg.pt"),
             "file": str(tmp / "bad.toml"), "demos": str(tmp / "demos")}
 
 
