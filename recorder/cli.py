@@ -116,7 +116,12 @@ def recover_main(argv: list[str]) -> int:
     for d in r.damage:
         print(f"glh record recover: damaged: {d.line()}", file=sys.stderr)
     if r.damage:
-        lost = f"{r.lost:,}" if r.lost is not None else f"{r.lost_known:,} + an unknown number (truncated)"
+        if r.lost is None:
+            lost = f"{r.lost_known:,} + an unknown number"
+        elif r.source_messages is not None and any(d.messages is None for d in r.damage):
+            lost = f"{r.lost:,} (the file's own count minus those kept)"
+        else:
+            lost = f"{r.lost:,}"
         state = f"{'complete' if r.was_complete else 'truncated'}, {len(r.damage)} damaged range(s), lost {lost}"
     else:
         state = "was complete, nothing lost" if r.was_complete else "was truncated between records, nothing lost"

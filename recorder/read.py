@@ -249,6 +249,7 @@ class _File:
         self.loose: list[int] = []  # offsets of top-level messages, attachments (unchunked files)
         self.damage: list[Damage] = []
         self._seen: set[tuple[int, str]] = set()
+        self._deferred = False
         self._scan()
         self._all_channels = self.complete  # a complete file's summary lists every channel
 
@@ -259,7 +260,8 @@ class _File:
             return
         self._seen.add(k)
         self.damage.append(d)
-        log.warning("%s", d.line())
+        if not self._deferred:
+            log.warning("%s", d.line())
 
     # -- the top-level walk ----------------------------------------------------------------
     def _map(self) -> mmap.mmap:
@@ -343,11 +345,42 @@ class _File:
                              "overwritten", t0, t1, None))
 
     def _scan(self) -> None:
+        self._deferred = True  # damage found by the walk is completed (time range, count) before it is warned
+        try:
+            self._walk_records()
+            self._complete_damage()
+        finally:
+            self._deferred = False
+        for d in self.damage:
+            log.warning("%s", d.line())
+
+    def _complete_damage(self) -> None:
+        """Fill in what the walk could not know at the damage itself: the receive time where the readable
+        part resumes, and for a complete file with one damaged stretch of unknown size the number of messages
+        it held (the summary's message count minus the messages of every readable chunk)."""
+        for d in self.damage:
+            if d.t_end_ns is None and d.length and d.offset + d.length < self.size - len(MCAP_MAGIC):
+                after = next((c for c in self.chunks if c.offset >= d.offset + d.length), None)
+                if after is not None and d.t_start_ns is not None:
+                    d.t_end_ns = after.t_start_ns
+        self.total_messages = self._total_messages  # what the file says it holds (complete files), else None
+        unknown = [d for d in self.damage if d.messages is None]
+        if (self._total_messages is not None and len(unknown) == 1
+                and all(c.messages is not None for c in self.chunks)):
+            lost = self._total_messages - sum(c.messages or 0 for c in self.chunks) - len(self.loose)
+            if lost >= 0:
+                unknown[0].messages = lost
+
+    def _walk_records(self) -> None:
         self._tail = None
+        self._total_messages = None  # from the summary's statistics record
         summary = False
         with self._map() as mm:
             last_chunk: _ChunkRef | None = None
+            n_damage = 0
             for o, op, end in self._walk(mm):
+                if len(self.damage) != n_damage:  # skipped bytes: message indexes after them are not last_chunk's
+                    last_chunk, n_damage = None, len(self.damage)
                 r = _Reader(mm, o + 9, end)
                 try:
                     if op == Opcode.CHUNK:
@@ -370,6 +403,8 @@ class _File:
                     elif op == Opcode.CHANNEL:
                         ch = _channel(r)
                         self.channels.setdefault(ch.id, ch)
+                    elif op == Opcode.STATISTICS:
+                        self._total_messages = r.u64()
                     elif op == Opcode.METADATA and not summary:
                         name = r.string()
                         self.metadata[name] = r.str_map()

@@ -45,10 +45,14 @@ class RecoverResult:
     was_complete: bool  # the source had its footer (the recorder closed it)
     bytes_read: int
     damage: list[Damage] = field(default_factory=list)  # what could not be read, in file order
+    source_messages: int | None = None  # what the source's summary says it holds (complete files)
 
     @property
     def lost(self) -> int | None:
-        """Messages lost in all (None: some count is unknown, e.g. the rest of a truncated chunk)."""
+        """Messages lost in all: the source's own count minus those kept, else the sum over the damaged ranges
+        (None: some count is unknown, e.g. the rest of a truncated chunk)."""
+        if self.source_messages is not None:
+            return max(0, self.source_messages - self.messages)
         counts = [d.messages for d in self.damage]
         known = [c for c in counts if c is not None]
         return sum(known) if len(known) == len(counts) else None
@@ -135,7 +139,8 @@ def recover(src: str | Path, out: str | Path | None = None) -> RecoverResult:
             w.finish()
         except OSError as e:
             raise RecorderError(f"writing {out} failed: {e.strerror or e}") from None
-    return RecoverResult(src, out, n, len(channels), len(tracker.episodes), f.complete, f.size, list(f.damage))
+    return RecoverResult(src, out, n, len(channels), len(tracker.episodes), f.complete, f.size, list(f.damage),
+                         f.total_messages)
 
 
 __all__ = ["recover", "RecoverResult", "default_output", "MCAP_MAGIC"]

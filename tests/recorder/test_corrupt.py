@@ -183,3 +183,6 @@ def test_overwritten_region_across_chunks_reads_the_chunks_after(corpus: dict, t
     later = sum(c.messages for c in f.chunks[4:])
     earlier = sum(c.messages for c in f.chunks[:2])
     assert earlier + later <= n < corpus["total"]  # everything outside the two hit chunks is read
+    assert all(d.t_start_ns is not None and d.t_end_ns is not None for d in dmg)
+    r = recover(bad, tmp_path / "over.fixed.mcap")
+    assert r.messages == n and r.lost == corpus["total"] - n  # exact: the file's own count minus what was kept
