@@ -54,6 +54,8 @@ class Stamper:
         return key, codec.encode(msg)
 
 
+SUBSCRIBER_WAIT_S = 5.0  # at most this long for a first subscriber before publishing anyway
+
 def run(cfg: GloveConfig, zargs: argparse.Namespace, stop: threading.Event | None = None,
         status_every_s: float = 1.0) -> PublisherStats:
     """Open the source and a Zenoh session, publish until duration/max_samples/stop."""
@@ -78,6 +80,11 @@ def run(cfg: GloveConfig, zargs: argparse.Namespace, stop: threading.Event | Non
             return publishers[key]
 
         log.info("glove %s: source %s at %.1f Hz on %s", cfg.rig, cfg.source, cfg.rate_hz, keys.glove_sample(cfg.rig))
+        # the first samples go to someone: wait (bounded) until a subscriber of the samples is known, so a
+        # recorder started at the same moment (`glh record … & glh glove …`) gets them from seq 0
+        sample_pub, t_wait = publisher(keys.glove_sample(cfg.rig)), time.monotonic() + SUBSCRIBER_WAIT_S
+        while not sample_pub.matching_status.matching and time.monotonic() < t_wait and not stop.wait(0.02):
+            pass
         prepare = getattr(source, "prepare", None)  # a source whose content does not depend on the wall clock
         if prepare is not None:
             prepare()
