@@ -145,7 +145,7 @@ def test_the_readme_tour_runs_in_order(tmp_path):
         background.pop("record").interrupt()
         rec = Recording(demos)
         samples = list(rec.messages("glh/demo/glove/sample"))
-        assert len(samples) >= 60, f"the recording holds {len(samples)} glove samples of ~90 sent"
+        assert len(samples) >= 85, f"the recording holds {len(samples)} glove samples of ~90 sent"
         n_before = len(rec.episodes())
         assert n_before >= 1
 
