@@ -269,11 +269,13 @@ def bench_load(endpoint: str, checkpoint: Path, rigs: int, seconds: float) -> di
                                 "--load-rigs", str(rigs), "--load-seconds", str(seconds), "--mode", _MODE],
                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         try:
-            assert pub.stdout and pub.stdout.readline().strip() == "READY", "load publisher did not start"
+            stdin, stdout = pub.stdin, pub.stdout  # both piped just above
+            if stdin is None or stdout is None or stdout.readline().strip() != "READY":
+                raise RuntimeError("load publisher did not start")
             _wait_infer_ready(z)
-            pub.stdin.write("go\n")  # type: ignore[union-attr]
-            pub.stdin.flush()  # type: ignore[union-attr]
-            line = pub.stdout.readline().split()
+            stdin.write("go\n")
+            stdin.flush()
+            line = stdout.readline().split()
             if not line or line[0] != "SENT":
                 raise RuntimeError(f"load publisher failed: {line}")
             sent, ticks, late = (int(v) for v in line[1:4])

@@ -179,7 +179,7 @@ def run(per_key: int = 1_000_000, max_s: float = 240.0, config: str | None = Non
         state = {"sent": 0, "done": False}
 
         def read_progress() -> None:
-            for line in pub.stdout:  # type: ignore[union-attr]
+            for line in pub.stdout or ():  # piped
                 if line.strip():
                     d = json.loads(line)
                     state["sent"] = d["sent_per_key"]

@@ -150,7 +150,7 @@ class Child:
         return self.tail[-1] if self.tail else "(no output)"
 
     def _read(self, proc: subprocess.Popen) -> None:
-        for line in proc.stderr:  # type: ignore[union-attr]
+        for line in proc.stderr or ():  # piped (Child starts it so)
             line = line.rstrip()
             if line:
                 self.tail.append(line)

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from inference.fast import Predictor, make_predictor, onnx_available
+from inference.fast import Backend, Predictor, make_predictor, onnx_available
 from inference.model import GraspModel, TKSTGNConfig, build_model, parameter_count
 from protocol.errors import ConfigError
 from protocol.paths import positive_ints
@@ -65,13 +65,13 @@ def throughput(predict: Predictor, x: np.ndarray, budget_s: float) -> float:
     return float(np.median(rates))
 
 
-def bench_model(name: str, model: GraspModel, backends: list[tuple[str, str]], batches: list[int], iters: int,
-                threads: int, budget_s: float) -> dict[str, float]:
-    out: dict[str, float] = {f"{name}.params": float(parameter_count(model))}
+def bench_model(name: str, model: GraspModel, backends: list[tuple[Backend, str]], batches: list[int], iters: int,
+                threads: int, budget_s: float) -> dict[str, float | str]:
+    out: dict[str, float | str] = {f"{name}.params": float(parameter_count(model))}
     cfg = model.cfg
     rng = np.random.default_rng(0)
     for i, (backend, device) in enumerate(backends):
-        pred = make_predictor(model, backend, device, threads)  # type: ignore[arg-type]
+        pred = make_predictor(model, backend, device, threads)
         tag = f"{name}.{pred.backend}" + (".cuda" if pred.device.startswith("cuda") else "")
         x1 = rng.random((1, cfg.history, cfg.n_nodes, 4), dtype=np.float32)
         lat = latency_ms(pred, x1, iters, budget_s)
@@ -84,7 +84,7 @@ def bench_model(name: str, model: GraspModel, backends: list[tuple[str, str]], b
             out[f"{name}.batch1.p50_ms"] = out[f"{tag}.batch1.p50_ms"]
             out[f"{name}.batch1.p99_ms"] = out[f"{tag}.batch1.p99_ms"]
             out[f"{name}.best.windows_per_s"] = max(out[f"{tag}.batch{b}.windows_per_s"] for b in batches)
-            out[f"{name}.fast_path"] = f"{pred.backend}/{pred.device}"  # type: ignore[assignment]
+            out[f"{name}.fast_path"] = f"{pred.backend}/{pred.device}"
     return out
 
 
@@ -137,7 +137,9 @@ def main(argv: list[str] | None = None) -> int:
         models = [(lambda m: (m.cfg.model, m))(load_model(c)[0]) for c in args.checkpoint]
     else:
         models = [(n, build_model(TKSTGNConfig(model=n))) for n in args.models.split(",") if n]
-    backends = [("auto", "cpu")] + [("onnx", "cpu"), ("torch", "cpu")] * onnx_available()
+    backends: list[tuple[Backend, str]] = [("auto", "cpu")]
+    if onnx_available():
+        backends += [("onnx", "cpu"), ("torch", "cpu")]
     if torch.cuda.is_available():
         backends.append(("torch", "cuda"))
     res: dict = {"threads": args.threads, "torch": torch.__version__, "machine": platform.machine(),

@@ -22,6 +22,7 @@ import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -30,6 +31,9 @@ from inference.dataset import Episode, Windows, load_episodes, make_windows
 from protocol.errors import ConfigError, GlhError
 from protocol.paths import output_file
 from protocol.topology import NODE_NAMES
+
+if TYPE_CHECKING:
+    from inference.fast import Backend
 
 CONTACT_N = 0.05  # a pad is in contact above this force (N)
 PredictFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
@@ -96,7 +100,7 @@ def table(rows: dict[str, dict], per_node: bool = False) -> str:
     return "\n".join(lines)
 
 
-def evaluate(checkpoints: Sequence[str], data: Sequence[str], split: str = "all", backend: str = "torch",
+def evaluate(checkpoints: Sequence[str], data: Sequence[str], split: str = "all", backend: Backend = "torch",
              device: str = "cpu", from_phase: str = "") -> dict[str, dict]:
     """{'repeat-last': …, '<model_id> (<file>)': …} figures on the chosen episodes."""
     from inference.checkpoint import load_model
@@ -113,7 +117,7 @@ def evaluate(checkpoints: Sequence[str], data: Sequence[str], split: str = "all"
             if not eps:
                 raise GlhError(f"{path}: none of its validation episodes are in {', '.join(data)}")
         w = make_windows(eps, model.cfg.history, model.cfg.horizon)
-        pred = make_predictor(model, backend, device)  # type: ignore[arg-type]
+        pred = make_predictor(model, backend, device)
         if "repeat-last" not in rows:
             rows["repeat-last"] = {**baseline_metrics(w, model.cfg.horizon), "windows": len(w), "episodes": len(eps)}
         rows[f"{ck['model_id']} ({Path(path).name})"] = {**metrics(*predict_windows(pred, w), w),

@@ -46,6 +46,7 @@ import time
 from collections import Counter, deque
 from dataclasses import dataclass, field
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -59,6 +60,9 @@ from protocol.shutdown import stop_on_signals
 from protocol.statusline import StatusLine, num
 from protocol.zenoh_args import add_zenoh_args, open_session
 
+if TYPE_CHECKING:
+    from inference.fast import Backend
+
 log = logging.getLogger("glh.infer")
 MAX_SAMPLE_BYTES = 4096  # an encoded GloveSample is ~550 bytes: anything above is dropped unread
 PER_RIG_QUEUE = 256  # samples of one rig's owner waiting to be read, at most (a rig sends 15 a second)
@@ -71,7 +75,7 @@ class InferConfig:
 
     checkpoint: str
     device: str = "auto"  # auto | cpu | cuda[:i]
-    backend: str = "auto"  # auto | torch | onnx (inference/fast.py)
+    backend: Backend = "auto"  # auto | torch | onnx (inference/fast.py)
     threads: int | None = None  # CPU threads for the forward
     max_batch: int = 256
     rig_timeout_s: float = 5.0
@@ -306,7 +310,7 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
     stop = stop or threading.Event()
     model, ck = load_model(cfg.checkpoint)
     model_id = ck["model_id"]
-    predict = make_predictor(model, cfg.backend, cfg.device, cfg.threads)  # type: ignore[arg-type]
+    predict = make_predictor(model, cfg.backend, cfg.device, cfg.threads)
     for b in sorted({1, min(cfg.max_batch, 32), cfg.max_batch}):  # first calls allocate: not on a rig's time
         predict(np.zeros((b, model.cfg.history, model.cfg.n_nodes, 4), np.float32))
     bank = WindowBank(model.cfg.history, cfg.max_skew_s, cfg.owner_timeout_s, require_token=cfg.require_token)

@@ -30,7 +30,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -97,11 +97,11 @@ class TrainResult:
     baseline: dict[str, Any]
 
 
-def loss_fn(model: GraspModel, out: tuple[torch.Tensor, ...], batch: dict[str, torch.Tensor],
+def loss_fn(model: torch.nn.Module, out: tuple[torch.Tensor, ...], batch: dict[str, torch.Tensor],
             weights: torch.Tensor, steady_weight: float, force_weight: float = 1.0,
             force_loss: str = "mse") -> torch.Tensor:
     theta, force, steady = out  # (B, P, N), (B, P, N), (B, N)
-    base: GraspModel = getattr(model, "module", model)  # the model inside DistributedDataParallel
+    base = cast(GraspModel, getattr(model, "module", model))  # the GraspModel, or the one inside DDP
     et = (theta - batch["theta"]) / base.dtheta_std  # (B, P, N) in residual-std units
     ef = (force - batch["force"]) / base.dforce_std * batch["force_valid"]  # (B, P, N), invalid pads 0
     fterm = ef.abs() if force_loss == "l1" else ef ** 2  # (B, P, N): l1 -> the median force, exact 0 off contact
@@ -222,7 +222,7 @@ def train(episodes: Sequence[Episode], model_cfg: TKSTGNConfig, cfg: TrainConfig
             batch = {k: v.index_select(0, idx) for k, v in data.items()}
             if cfg.augment > 0:
                 batch["x"] = perturb_inputs(batch["x"], cfg.augment, aug_gen)
-            loss = loss_fn(net, net(batch["x"]), batch, weights, cfg.steady_weight,  # type: ignore[arg-type]
+            loss = loss_fn(net, net(batch["x"]), batch, weights, cfg.steady_weight,
                            cfg.force_weight, cfg.force_loss)
             opt.zero_grad(set_to_none=True)
             loss.backward()

@@ -158,8 +158,9 @@ def bench_zenoh(rates: list[int], step_s: float, out_dir: Path, deadline: float,
                                   "--congestion", congestion],
                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         try:
-            line = child.stdout.readline().strip() if child.stdout else ""
-            if line != "READY":
+            stdin, stdout = child.stdin, child.stdout  # both piped just above
+            line = stdout.readline().strip() if stdout else ""
+            if stdin is None or stdout is None or line != "READY":
                 raise RuntimeError(f"bench publisher did not start: {line or 'no output'}")
             sent_total = 0
             for rate in rates:
@@ -167,9 +168,9 @@ def bench_zenoh(rates: list[int], step_s: float, out_dir: Path, deadline: float,
                     break
                 n = int(rate * step_s)
                 writer_before = progress.messages
-                child.stdin.write(f"{rate} {n}\n")  # type: ignore[union-attr]
-                child.stdin.flush()  # type: ignore[union-attr]
-                _, sent, dt = child.stdout.readline().split()  # type: ignore[union-attr]
+                stdin.write(f"{rate} {n}\n")
+                stdin.flush()
+                _, sent, dt = stdout.readline().split()
                 sent_total += int(sent)
                 got = _wait_recorded(progress, sent_total, timeout_s=3.0)
                 received = got - writer_before

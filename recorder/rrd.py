@@ -56,7 +56,7 @@ import rerun as rr
 
 from protocol import keys
 from protocol.errors import KeyExprError
-from protocol.messages import Event, Message
+from protocol.messages import Message, message_fields
 from protocol.topology import FINGERS, HAND_JOINTS, NODE_INDEX, NODE_NAMES, Side, as_side
 from recorder.hand3d import forward
 
@@ -90,15 +90,16 @@ RRD_SEND_EVERY_S = 2.0
 ColumnKind = Literal["scalars", "hand3d", "text"]
 
 
-def _event_text(m: Message) -> str:
-    ev: Event = m  # type: ignore[assignment]
+def _event_text(ev: Any) -> str:
+    """An Event, or a row of decoded event columns (the same attributes)."""
     labels = " ".join(f"{k}={v}" for k, v in ev.labels.items())
     return f"{ev.kind}" + (f" episode={ev.episode}" if ev.episode >= 0 else "") + (f" {labels}" if labels else "")
 
 
-def _event_level(m: Message) -> str:
+def _event_level(ev: Any) -> str:
+    """An Event's (or an event row's) log level."""
     return {"error": "ERROR", "gap": "WARN", "estop": "CRITICAL", "watchdog": "WARN",
-            "safe_state": "WARN"}.get(m.kind, "INFO")  # type: ignore[attr-defined]
+            "safe_state": "WARN"}.get(ev.kind, "INFO")
 
 
 @dataclass(frozen=True)
@@ -210,7 +211,7 @@ def raw_text(payload: Message | bytes) -> str:
 def batch_of(messages: list[Message], index: np.ndarray | None = None) -> SimpleNamespace:
     """Decoded messages of one type and shape -> a batch (live view, and rows rescued by the codec)."""
     cols: dict[str, Any] = {}
-    for f in dataclasses.fields(messages[0]):  # type: ignore[arg-type]
+    for f in message_fields(type(messages[0])):
         values = [getattr(m, f.name) for m in messages]
         kind = f.metadata["kind"]
         if kind in ("array", "mask"):
@@ -432,7 +433,7 @@ class RrdSink:
         self.rows = 0
         self.skipped: dict[str, int] = {}
         self._pending: dict[str, tuple[list[Any], list[int]]] = {}
-        self._raw: dict[str, tuple[list[bytes], list[int]]] = {}
+        self._raw: dict[str, tuple[list[Message | bytes], list[int]]] = {}
         self._t_sent = time.monotonic()
 
     def add(self, key: str, msg: Message, receive_ns: int) -> None:
@@ -444,7 +445,7 @@ class RrdSink:
     def raw(self, key: str, payload: Message | bytes, receive_ns: int) -> None:
         """A key the table does not know: its payload as text."""
         msgs, times = self._raw.setdefault(key, ([], []))
-        msgs.append(payload)  # type: ignore[arg-type]
+        msgs.append(payload)
         times.append(receive_ns)
         self.rows += 1
 

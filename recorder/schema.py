@@ -78,7 +78,7 @@ def _array_binary(name: str, m: dict[str, Any]) -> dict[str, Any]:
         "x-glh-dtype": "<f4", "x-glh-shape": list(shape), **_unit(name), **_range(m["lo"], m["hi"], "x-glh-"),
     }
     if all(s is not None for s in shape):  # fixed size: the base64 text has one exact length
-        n_bytes = 4 * math.prod(shape)  # type: ignore[arg-type]
+        n_bytes = 4 * math.prod(s for s in shape if s is not None)
         out["minLength"] = out["maxLength"] = 4 * math.ceil(n_bytes / 3)
     return out
 
@@ -126,7 +126,7 @@ def _schema(name: str, arrays: Arrays) -> str:
     cls: type[Message] = BY_SCHEMA[name]
     props: dict[str, Any] = {"schema": {"const": cls.SCHEMA}, "v": {"const": cls.VERSION}}
     required = ["schema", "v"]
-    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+    for f in message_fields(cls):
         props[f.name] = _field_schema(f.name, dict(f.metadata), arrays)
         if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
             required.append(f.name)

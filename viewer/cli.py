@@ -95,7 +95,7 @@ def rerun_binary() -> str:
     """The viewer binary rerun-sdk ships (`rerun_cli/rerun`), not the Python wrapper that would run it as
     its own child (stopping the wrapper orphans the viewer)."""
     try:
-        import rerun_cli  # type: ignore[import-untyped]
+        import rerun_cli
 
         exe = Path(rerun_cli.__file__).with_name("rerun")
         if exe.exists():

@@ -191,6 +191,6 @@ def _columns(cls: type[Message], fields: tuple[dataclasses.Field, ...], rows: li
 def _by_shape(rows: list[tuple[int, Message]]) -> dict[tuple, list[tuple[int, Message]]]:
     out: dict[tuple, list[tuple[int, Message]]] = defaultdict(list)
     for i, m in rows:
-        shape = tuple(np.shape(getattr(m, f.name)) for f in dataclasses.fields(m))  # type: ignore[arg-type]
+        shape = tuple(np.shape(getattr(m, f.name)) for f in message_fields(type(m)))
         out[(type(m), shape)].append((i, m))
     return out
