@@ -28,7 +28,7 @@ from protocol.errors import GlhError
 from protocol.messages import Event, GloveSample, Message
 from protocol.shutdown import stop_on_signals
 from protocol.statusline import StatusLine
-from protocol.zenoh_args import add_zenoh_args, open_session
+from protocol.zenoh_args import add_zenoh_args, has_subscribers, open_session
 
 log = logging.getLogger("glh.glove")
 
@@ -83,7 +83,7 @@ def run(cfg: GloveConfig, zargs: argparse.Namespace, stop: threading.Event | Non
         # the first samples go to someone: wait (bounded) until a subscriber of the samples is known, so a
         # recorder started at the same moment (`glh record … & glh glove …`) gets them from seq 0
         sample_pub, t_wait = publisher(keys.glove_sample(cfg.rig)), time.monotonic() + SUBSCRIBER_WAIT_S
-        while not sample_pub.matching_status.matching and time.monotonic() < t_wait and not stop.wait(0.02):
+        while not has_subscribers(sample_pub) and time.monotonic() < t_wait and not stop.wait(0.02):
             pass
         prepare = getattr(source, "prepare", None)  # a source whose content does not depend on the wall clock
         if prepare is not None:
