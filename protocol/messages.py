@@ -194,6 +194,7 @@ class Message:
 
     SCHEMA: ClassVar[str]
     VERSION: ClassVar[int] = 1
+    __dataclass_fields__: ClassVar[dict[str, dataclasses.Field[Any]]]  # every subclass is a dataclass
     rig: str
     seq: int
     t_capture_ns: int

@@ -43,7 +43,7 @@ class GraspObject:
 
 
 _SEEN = {"bottleS", "nailong", "pitaya", "carambola", "football"}
-_ROWS = [
+_ROWS: list[tuple[str, float, str, Shape, tuple[float, ...], str, float, GraspMode]] = [
     ("bottleS", 201.1, ">90HA", "cylindrical", (65, 194), "stainless steel", 196.0, "side"),
     ("nailong", 48.6, "15HC", "subcylindrical", (70, 115), "TPE", 0.204, "side"),
     ("pitaya", 185.5, "32HC", "spheroidal", (83,), "TPE", 0.204, "top-down"),
@@ -67,7 +67,8 @@ _ROWS = [
 ]
 
 OBJECTS: dict[str, GraspObject] = {
-    r[0]: GraspObject(*r[:5], r[5], r[6], r[7], seen=r[0] in _SEEN) for r in _ROWS  # type: ignore[arg-type]
+    name: GraspObject(name, mass, hardness, shape, size, material, modulus, mode, seen=name in _SEEN)
+    for name, mass, hardness, shape, size, material, modulus, mode in _ROWS
 }
 
 

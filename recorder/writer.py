@@ -316,7 +316,8 @@ class SessionWriter:
             return True
         publish_ns = hdr.t_capture_ns if hdr.t_capture_ns is not None else log_time_ns
         self._store(ch, key, payload, log_time_ns, publish_ns)
-        self._check_seq(key, ch, hdr.seq, log_time_ns, source)  # type: ignore[arg-type]
+        if hdr.seq is not None:  # a header that passed its check has a seq
+            self._check_seq(key, ch, hdr.seq, log_time_ns, source)
         if isinstance(msg, Event):
             self.episodes.on_event(msg, log_time_ns)
         if self._rrd is not None and msg is not None:

@@ -99,7 +99,7 @@ class ReplaySource(GloveSource):
         while self._next < len(msgs) and msgs[self._next][0] <= horizon:
             t, m = msgs[self._next]
             t_new = self._wall0_ns + int((t - self._rec0_ns) / speed)
-            out.append(dataclasses.replace(m, rig=self.cfg.rig, t_capture_ns=t_new))  # type: ignore[type-var]
+            out.append(dataclasses.replace(m, rig=self.cfg.rig, t_capture_ns=t_new))
             self._next += 1
         return out
 

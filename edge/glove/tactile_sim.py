@@ -184,7 +184,9 @@ class SimulatedTactileBoard:
             except serial.SerialTimeoutException:
                 self.frames_dropped += 1
             return
-        fd = int(self.target)  # type: ignore[arg-type]
+        if not isinstance(self.target, int):  # _open() set _ser for a port or URL: only a descriptor is left
+            raise TypeError(f"tactile board output {self.target!r}: not a file descriptor")
+        fd = self.target
         view = memoryview(data)
         deadline = time.monotonic() + 0.2
         while view and not self._stop.is_set():
