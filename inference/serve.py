@@ -276,6 +276,10 @@ class ServiceStats:
     ptime_ms: deque = field(default_factory=lambda: deque(maxlen=5000))  # capture -> published
     forward_ms: deque = field(default_factory=lambda: deque(maxlen=5000))
     batch: deque = field(default_factory=lambda: deque(maxlen=5000))
+    # the window bank's final counters, copied in when the service stops
+    bank: BankStats = field(default_factory=BankStats)
+    rejects: dict[tuple[str, str, str], int] = field(default_factory=dict)  # (reason, key, publisher) -> n
+    accepted: dict[str, int] = field(default_factory=dict)  # rig -> samples into its window
 
 
 def _pct(d: deque, q: float) -> float:
@@ -454,17 +458,17 @@ def run(cfg: InferConfig, zargs: argparse.Namespace, stop: threading.Event | Non
                 tok.undeclare()
             for p in publishers.values():
                 p.undeclare()
-    st.bank = bank.stats  # type: ignore[attr-defined]
-    st.rejects = dict(bank.rejects)  # type: ignore[attr-defined]
-    st.accepted = dict(bank.accepted)  # type: ignore[attr-defined]
+    st.bank = bank.stats
+    st.rejects = dict(bank.rejects)
+    st.accepted = dict(bank.accepted)
     return st
 
 
 def counters(st: ServiceStats) -> dict:
     """The final counters as plain JSON data (`glh infer --stats FILE`)."""
-    return {"targets": st.targets, "per_rig": st.per_rig, "samples_per_rig": st.accepted,  # type: ignore
-            "bank": dataclasses.asdict(st.bank),  # type: ignore
-            "rejects": [[r, k, who, n] for (r, k, who), n in sorted(st.rejects.items())]}  # type: ignore
+    return {"targets": st.targets, "per_rig": st.per_rig, "samples_per_rig": st.accepted,
+            "bank": dataclasses.asdict(st.bank),
+            "rejects": [[r, k, who, n] for (r, k, who), n in sorted(st.rejects.items())]}
 
 
 EXAMPLES = """examples:
