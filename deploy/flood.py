@@ -37,17 +37,6 @@ DROP_KEY = f"glh/{RIG}/command"
 HOSTILE_13 = b"\x82\xa6schema\x91\x01\xa1v\x01"  # msgpack {"schema": [1], "v": 1}
 
 
-def rss_mb(pid: int) -> float | None:
-    try:
-        with open(f"/proc/{pid}/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024
-    except OSError:
-        return None
-    return None
-
-
 def _publish(endpoint: str, duration_s: float, size: int) -> None:
     """The flooder process: BLOCK garbage on BLOCK_KEY, DROP garbage on DROP_KEY; prints its counts as JSON."""
     import zenoh
@@ -78,7 +67,7 @@ def _publish(endpoint: str, duration_s: float, size: int) -> None:
 def run(duration_s: float = 60.0, queue_mb: float = 128.0, flooders: int = 2, size: int = 500, rrd: bool = True,
         out_dir: Path | None = None, progress: bool = True) -> dict[str, float | int | bool | str]:
     """Run the flood (module docstring); -> flat figures with units in the names."""
-    from deploy.procs import GLH, free_port
+    from deploy.procs import GLH, free_port, rss_mb
     from protocol import codec
     from protocol.messages import GloveSample
     from protocol.zenoh_args import has_subscribers, open_session, zenoh_args

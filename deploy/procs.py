@@ -116,3 +116,15 @@ def stop_all(procs: Iterable[subprocess.Popen | None], sig: int = signal.SIGTERM
         except subprocess.TimeoutExpired:
             p.kill()
             p.wait()
+
+
+def rss_mb(pid: int) -> float | None:
+    """Resident memory of process `pid` in MB (VmRSS from /proc; None when it is gone or there is no /proc)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None

@@ -46,17 +46,6 @@ def payload(size: int = 200) -> bytes:
 CHECKPOINT = Path(__file__).resolve().parent.parent / "inference" / "models" / "tk-stgn-sim.pt"
 
 
-def rss_mb(pid: int) -> float | None:
-    try:
-        with open(f"/proc/{pid}/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024
-    except OSError:
-        return None
-    return None
-
-
 def _zenoh_conf(endpoint: str, config: str | None):  # -> zenoh.Config (imported lazily)
     import zenoh
 
@@ -133,7 +122,7 @@ def _slope(points: list[tuple[float, float]]) -> float:
 def run(per_key: int = 1_000_000, max_s: float = 240.0, config: str | None = None,
         services: tuple[str, ...] = ("router", "recorder", "infer", "hand", "monitor"),
         progress: bool = True, size: int = 200, drop: bool = False) -> dict:
-    from deploy.procs import GLH, free_port
+    from deploy.procs import GLH, free_port, rss_mb
 
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
