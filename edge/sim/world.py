@@ -39,6 +39,9 @@ TOPDOWN_CENTER_LARGE = (0.04, 0.045, 0.055)  # objects of 76 mm and more (pitaya
 #: wrist side; at (0.025, ...) the closing fingers rolled a light ball out toward the wrist, past the thumb
 TOPDOWN_CENTER_BALL = (0.045, 0.055, 0.04)
 RETRACT_M = 0.06  # how far back the hand waits before the approach
+#: the hand's lowest point stays this far above the table at the grasp pose (side grasps of low objects:
+#: citrus, peach, psyduck had the pinky side of the palm 4-9 mm *into* the table, 84 N from the table on the pads)
+TABLE_CLEARANCE_M = 0.005
 LIFT_M = 0.10  # the lift of paper §IV ("to a specified height")
 PAD_FORCE_CLIP_N = 25.0  # the glove's pads saturate (~20 N, paper §III-A); the wire allows 30
 _BAD_WARNINGS = [int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL),
@@ -101,6 +104,7 @@ class SimWorld:
         self._pads_cache = (np.zeros(NUM_NODES), np.zeros(NUM_NODES))
         self._ctrl_lo, self._ctrl_hi = m.actuator_ctrlrange[self._act_ids].T.copy()
         self._quat = np.array([1.0, 0.0, 0.0, 0.0])
+        self._scratch: mujoco.MjData | None = None
         self.placement = Placement()
         self.grasp_pos = np.zeros(3)
         self.grasp_rot = np.eye(3)
@@ -163,6 +167,9 @@ class SimWorld:
         self.grasp_rot = r_hand
         self._quat = mat_to_quat(r_hand)
         self.grasp_pos = center_world - r_hand @ self.object_center_in_hand()
+        # never into the table: raise the hand (the object then sits lower in the hand) until its lowest
+        # point clears the table; a max() of smooth terms, so the pose stays continuous in the object's size
+        self.grasp_pos[2] += max(0.0, TABLE_CLEARANCE_M - self.hand_lowest_z(self.grasp_pos, r_hand))
         self.set_mount(retract_m, 0.0)
         d.mocap_pos[0], d.mocap_quat[0] = self._mount_pose()
         d.qpos[self._arm_q:self._arm_q + 3] = d.mocap_pos[0]  # the arm starts where the mount is
@@ -171,6 +178,29 @@ class SimWorld:
         if rnd.initial_posture:
             self.set_posture(self.posture_from_flexion(pl.initial_flexion_rad))
         return pl
+
+    def hand_lowest_z(self, pos: np.ndarray, r_hand: np.ndarray) -> float:
+        """The lowest point (m, world z) of the hand's geoms, flat hand (all joints 0), palm frame at
+        (pos, r_hand): the extended pre-grasp fingers of a side grasp curl in a vertical plane, so this is
+        the hand's lowest point before and during the closing."""
+        m = self.model
+        if self._scratch is None:
+            self._scratch = mujoco.MjData(m)
+        d = self._scratch
+        d.qpos[:] = m.qpos0
+        d.qpos[self._arm_q:self._arm_q + 3] = pos
+        d.qpos[self._arm_q + 3:self._arm_q + 7] = mat_to_quat(r_hand)
+        mujoco.mj_kinematics(m, d)
+        low = math.inf
+        for g in np.flatnonzero(self._pad_of_geom < NUM_NODES):
+            rm = d.geom_xmat[g].reshape(3, 3)
+            size = m.geom_size[g]
+            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+                z = d.geom_xpos[g][2] - float(np.abs(rm[2]) @ size)
+            else:  # capsule: the lower end of its segment, less the radius
+                z = d.geom_xpos[g][2] - abs(rm[2, 2]) * size[1] - size[0]
+            low = min(low, float(z))
+        return low
 
     def posture_from_flexion(self, per_finger_rad: np.ndarray) -> np.ndarray:
         """(20,) joint angles with each finger's total flexion (5,) spread over its joints."""

@@ -1,0 +1,96 @@
+"""Scene fidelity: at the grasp pose nothing but the object touches the hand, for every object and hand.
+
+Before this check the side grasps of low objects put the pinky side of the palm into the table: 85 N
+(citrus), 39 N (peach), 9 N (psyduck) on the pads from the table with the arm at rest at the grasp pose,
+331 / 179 / 49 N during the approach, on the robot hands and the demonstrator's alike.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from edge.hand.profile import load_profile
+from edge.sim.demonstrator import ScriptedDemonstrator, hand_pregrasp_posture, minimum_jerk, pregrasp_posture
+from edge.sim.world import RETRACT_M, SimWorld
+from protocol.objects import OBJECTS
+from protocol.topology import NUM_NODES
+
+#: every hand the simulator builds: the demonstrator's own hand and each robotic profile
+HANDS = ("human", "sim", "inspire-left", "inspire-right", "ry-h1-left", "ti5-right", "ti5-right-no-pinky",
+         "ti5-right-no-pinky-ring")
+CLEARANCE_M = 0.003  # the hand's geoms stay at least this far from the table at the grasp pose
+
+
+def skeletons(hand: str) -> list[str]:
+    if hand == "human":
+        return ["hand-18.5cm-right", "hand-15.5cm-left"]  # both demonstrators
+    return [f"hand-18.5cm-{load_profile(hand).side}"]
+
+
+def non_object_force_n(w: SimWorld) -> float:
+    """Summed normal force of every contact on a hand geom whose other geom is not the object."""
+    d = w.data
+    hand = w._pad_of_geom < NUM_NODES
+    total = 0.0
+    for i in range(d.ncon):
+        c = d.contact[i]
+        if c.efc_address < 0 or w._obj_geom in (c.geom1, c.geom2):
+            continue
+        if hand[c.geom1] or hand[c.geom2]:
+            total += max(float(d.efc_force[c.efc_address]), 0.0)
+    return total
+
+
+def at_grasp_pose(obj: str, hand: str, skeleton: str) -> SimWorld:
+    """The world with the arm at the grasp pose and the hand in its pre-grasp posture (before any closing)."""
+    w = SimWorld(skeleton, obj, hand)
+    w.reset()
+    q = pregrasp_posture(w) if hand == "human" else hand_pregrasp_posture(w, load_profile(hand))
+    w.set_mount(0.0, 0.0)
+    d = w.data
+    d.qpos[w._arm_q:w._arm_q + 3], d.qpos[w._arm_q + 3:w._arm_q + 7] = w._mount_pose()
+    w.set_posture(q)  # mj_forward: contacts and their forces for this state
+    return w
+
+
+@pytest.mark.parametrize("hand", HANDS)
+def test_only_the_object_touches_the_hand_at_the_grasp_pose(hand):
+    worst: dict[str, tuple[float, float]] = {}
+    for obj in OBJECTS:
+        for sk in skeletons(hand):
+            w = at_grasp_pose(obj, hand, sk)
+            table = mujoco.mj_name2id(w.model, mujoco.mjtObj.mjOBJ_GEOM, "table")
+            gap = min(mujoco.mj_geomDistance(w.model, w.data, int(g), table, 0.05, None)
+                      for g in np.flatnonzero(w._pad_of_geom < NUM_NODES))
+            f = non_object_force_n(w)
+            if f > 0.0 or gap < CLEARANCE_M:
+                worst[f"{obj}/{sk}"] = (round(f, 1), round(gap * 1000, 1))
+    assert not worst, f"{hand}: (non-object force N, hand-table gap mm) at the grasp pose: {worst}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("hand", HANDS)
+def test_the_approach_never_presses_the_hand_on_the_table(hand):
+    """The arm's approach (1-1.8 s, soft weld) up to the closing: the pads feel nothing but the object."""
+    worst = {}
+    for obj in OBJECTS:
+        for sk in skeletons(hand):
+            w = SimWorld(sk, obj, hand)
+            w.reset()
+            demo = ScriptedDemonstrator(w) if hand == "human" else None
+            if demo is None:
+                w.set_posture(hand_pregrasp_posture(w, load_profile(hand)))
+            peak = 0.0
+            for k in range(360):  # 0 .. 1.8 s at 200 Hz, physics at 400 Hz
+                t = k / 200.0
+                if demo is not None:
+                    demo.control(t)
+                else:
+                    w.set_mount(RETRACT_M * (1.0 - minimum_jerk((t - 1.0) / 0.8)), 0.0)
+                w.step(2)
+                peak = max(peak, non_object_force_n(w))
+            if peak > 0.0:
+                worst[f"{obj}/{sk}"] = round(peak, 1)
+    assert not worst, f"{hand}: peak non-object force (N) during the approach: {worst}"
