@@ -34,10 +34,14 @@ APPROACH_GAP_M = 0.004  # palm-to-object gap at the grasp pose
 #: top-down: where the object's centre sits in the hand (18.5 cm hand, m; y is added to the radius), a pinch
 #: between the thumb tip and the index/middle tips near the object's equator (tuned on carambola; see README)
 TOPDOWN_CENTER = (0.025, 0.055, 0.04)
-TOPDOWN_CENTER_LARGE = (0.04, 0.045, 0.055)  # objects of 76 mm and more (pitaya): deeper in the hand, toward the thumb
 #: small balls (football): 2 cm further toward the thumb, so the curled thumb's pad closes the cage on the
 #: wrist side; at (0.025, ...) the closing fingers rolled a light ball out toward the wrist, past the thumb
 TOPDOWN_CENTER_BALL = (0.045, 0.055, 0.04)
+#: large objects (pitaya, 83 mm): deeper in the hand, toward the thumb (it slipped 3.2 cm on the lift at the
+#: small-object spot). The spot moves from the small-object spot to this one smoothly in the object's radius,
+#: over TOPDOWN_BLEND_R_M: there is no size at which the grasp jumps (it used to, at 76 mm)
+TOPDOWN_CENTER_LARGE = (0.04, 0.045, 0.055)
+TOPDOWN_BLEND_R_M = (0.030, 0.042)
 RETRACT_M = 0.06  # how far back the hand waits before the approach
 #: the hand's lowest point stays this far above the table at the grasp pose (side grasps of low objects:
 #: citrus, peach, psyduck had the pinky side of the palm 4-9 mm *into* the table, 84 N from the table on the pads)
@@ -46,6 +50,14 @@ LIFT_M = 0.10  # the lift of paper §IV ("to a specified height")
 PAD_FORCE_CLIP_N = 25.0  # the glove's pads saturate (~20 N, paper §III-A); the wire allows 30
 _BAD_WARNINGS = [int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL),
                  int(mujoco.mjtWarning.mjWARN_BADQACC)]
+
+
+def topdown_blend(radius_m: float) -> float:
+    """0 (small-object grasp spot) .. 1 (large-object spot): a smoothstep over TOPDOWN_BLEND_R_M, so the
+    top-down grasp pose is continuous (and smooth) in the object's radius."""
+    lo, hi = TOPDOWN_BLEND_R_M
+    x = min(max((radius_m - lo) / (hi - lo), 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
 
 
 @dataclass(frozen=True)
@@ -125,8 +137,8 @@ class SimWorld:
         s, o = self.geometry.scale, self.obj
         r = o.diameter_m / 2
         if o.grasp_mode == "top-down":  # a pinch at the object's equator, between thumb tip and finger tips
-            x, y, z = TOPDOWN_CENTER_LARGE if r >= 0.038 else (
-                TOPDOWN_CENTER_BALL if o.shape == "spheroidal" else TOPDOWN_CENTER)
+            small = np.array(TOPDOWN_CENTER_BALL if o.shape == "spheroidal" else TOPDOWN_CENTER)
+            x, y, z = small + topdown_blend(r) * (np.array(TOPDOWN_CENTER_LARGE) - small)
             return self.geometry.pos((x * s, y * s + r, max(z * s, PALM_HALF_Z + APPROACH_GAP_M + r)))
         # clear of the opposed thumb (its base at y = THUMB_BASE[1]), never beyond the middle of the palm
         y = max(0.062 * s, (THUMB_BASE[1] + FINGER_R["Thumb"]) * s + 0.007 + r)

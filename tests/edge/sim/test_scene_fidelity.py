@@ -94,3 +94,28 @@ def test_the_approach_never_presses_the_hand_on_the_table(hand):
             if peak > 0.0:
                 worst[f"{obj}/{sk}"] = round(peak, 1)
     assert not worst, f"{hand}: peak non-object force (N) during the approach: {worst}"
+
+
+@pytest.mark.parametrize("name", ["pomegranate", "carambola", "citrus", "psyduck"])  # top-down and side
+def test_grasp_pose_is_continuous_in_the_object_size(name, monkeypatch):
+    """A small change of size moves the grasp pose a little: no size where the grasp spot jumps
+    (there was one at 76 mm for top-down objects: pomegranate held at 75.85 mm and not at 76.22 mm)."""
+    from dataclasses import replace
+
+    from protocol import objects as catalogue
+
+    base = catalogue.OBJECTS[name]
+    step_mm = 1.0
+    sizes = np.arange(60.0, 96.0 + 1e-9, step_mm)
+    poses = []
+    for dia in sizes:
+        size = (float(dia),) + tuple(base.size_mm[1:])
+        monkeypatch.setitem(catalogue.OBJECTS, name, replace(base, size_mm=size))
+        w = SimWorld("hand-18.5cm-right", name, "human")
+        w.reset()
+        poses.append(np.concatenate([w.grasp_pos, w.object_center_in_hand()]))
+    jumps = np.linalg.norm(np.diff(np.array(poses)[:, :3], axis=0), axis=1) * 1000  # mm of pose per step
+    worst = int(np.argmax(jumps))
+    # at most 2.5 mm of pose per mm of diameter (the object's own growth moves its centre 0.5-1 mm per mm)
+    assert jumps.max() <= 2.5 * step_mm, f"{name}: the grasp pose jumps {jumps[worst]:.1f} mm between " \
+        f"{sizes[worst]:.1f} and {sizes[worst + 1]:.1f} mm"
