@@ -44,6 +44,7 @@ from protocol import codec, keys
 from protocol.config import read_toml
 from protocol.errors import ConfigError, DecodeError, GlhError
 from protocol.messages import Event
+from protocol.shutdown import set_from_handler
 from protocol.statusline import ENV_EVERY_S as STATUS_ENV
 from protocol.statusline import StatusLine
 from protocol.zenoh_args import add_zenoh_args, default_endpoint, open_session, zenoh_argv
@@ -169,7 +170,7 @@ class Signals:
 
     def _handler(self, signum: int, frame: object) -> None:
         self.count += 1
-        self.stop.set()
+        set_from_handler(self.stop)  # not stop.set(): the main thread may hold its lock right now
 
 
 class Supervisor:

@@ -10,6 +10,7 @@ waiting for its router stops too. A service with a slow start (loading a model) 
 
 from __future__ import annotations
 
+import _thread
 import signal
 import threading
 
@@ -22,16 +23,29 @@ def stop_on_signals(stop: threading.Event | None = None, interrupt_startup: bool
     global _installed, _startup
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
+        count = [0]
+
         def handler(signum: int, frame: object) -> None:
-            first = not stop.is_set()
-            stop.set()
-            if _startup or (not first and signum == signal.SIGINT):  # start-up, or a second Ctrl-C: give up
+            count[0] += 1
+            set_from_handler(stop)
+            if _startup or (count[0] > 1 and signum == signal.SIGINT):  # start-up, or a second Ctrl-C: give up
                 raise KeyboardInterrupt
 
         signal.signal(signal.SIGINT, handler)
         signal.signal(signal.SIGTERM, handler)
         _installed, _startup = stop, interrupt_startup
     return stop
+
+
+def set_from_handler(event: threading.Event) -> None:
+    """Set `event` from a signal handler without taking its lock in this thread.
+
+    A Python signal handler runs between two bytecodes of the main thread, possibly while that
+    thread holds the Event's own lock (inside `event.wait()`): `event.set()` there waits for
+    itself forever (a recorder hung that way after SIGTERM). A bare new thread sets it instead.
+    """
+    if not event.is_set():
+        _thread.start_new_thread(event.set, ())
 
 
 def installed() -> threading.Event | None:
