@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from edge.sim.demonstrator import CONTROL_HZ, EPISODE_S, LIFT_START_S, ScriptedDemonstrator, Variation, phase_at
-from edge.sim.world import LIFT_M, Randomization, SimulationError, SimWorld
+from edge.sim.world import LIFT_M, PAD_RANGE_N, Randomization, SimulationError, SimWorld
 from protocol import codec
 from protocol.messages import Event, Message, RawTactileFrame
 
@@ -42,6 +42,7 @@ class EpisodeSpec:
     raw: bool = True
     t0_ns: int = T0_NS
     variation: bool = True  # small human-like differences between attempts
+    pad_range_n: float = PAD_RANGE_N  # where the glove's pads saturate (world.PAD_RANGE_N)
 
 
 @dataclass
@@ -60,7 +61,7 @@ class EpisodeResult:
 
 
 def run_episode(spec: EpisodeSpec, world: SimWorld | None = None) -> EpisodeResult:
-    world = world or SimWorld(spec.skeleton, spec.object)
+    world = world or SimWorld(spec.skeleton, spec.object, pad_range_n=spec.pad_range_n)
     rng = np.random.default_rng([spec.seed, spec.episode])
     world.reset(rng, spec.randomization)
     demo = ScriptedDemonstrator(world, Variation.draw(rng) if spec.variation else Variation())

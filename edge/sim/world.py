@@ -47,7 +47,11 @@ RETRACT_M = 0.06  # how far back the hand waits before the approach
 #: citrus, peach, psyduck had the pinky side of the palm 4-9 mm *into* the table, 84 N from the table on the pads)
 TABLE_CLEARANCE_M = 0.005
 LIFT_M = 0.10  # the lift of paper §IV ("to a specified height")
-PAD_FORCE_CLIP_N = 25.0  # the glove's pads saturate (~20 N, paper §III-A); the wire allows 30
+#: the glove's pads read up to this force and saturate there (N). Paper §III-A: "The tactile pads on the
+#: array are capable of a maximum positive pressure of approximately 20 N". Per glove: SimWorld(pad_range_n=)
+#: takes a scalar or (25,) per pad, e.g. pad_range_from_calibration(load(path)) of a glove
+#: (It was 25 N; the wire allows FORCE_MAX_N = 30.)
+PAD_RANGE_N = 20.0
 _BAD_WARNINGS = [int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL),
                  int(mujoco.mjtWarning.mjWARN_BADQACC)]
 
@@ -88,11 +92,16 @@ class Placement:
 class SimWorld:
     """One scene; `reset(rng, randomization)` before each episode, then `step()` and read sensors."""
 
-    def __init__(self, skeleton: str | Skeleton, object_name: str, profile: str | Actuation = "human"):
+    def __init__(self, skeleton: str | Skeleton, object_name: str, profile: str | Actuation = "human",
+                 pad_range_n: float | np.ndarray = PAD_RANGE_N):
         self.skeleton = load_skeleton(skeleton) if isinstance(skeleton, str) else skeleton
         self.actuation = actuation(profile) if isinstance(profile, str) else profile
         self.xml = build_mjcf(self.skeleton, object_name, self.actuation)  # raises for an unknown object
         self.obj = catalogue.OBJECTS[object_name]
+        rng_n = np.broadcast_to(np.asarray(pad_range_n, np.float64), (NUM_NODES,)).copy()
+        if not (np.isfinite(rng_n).all() and (rng_n > 0).all() and (rng_n <= FORCE_MAX_N).all()):
+            raise ValueError(f"pad_range_n: every pad's range must be in (0, {FORCE_MAX_N}] N, got {pad_range_n!r}")
+        self.pad_range_n = rng_n  # (25,) where each pad saturates
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -331,8 +340,8 @@ class SimWorld:
         return (theta.astype(np.float32), theta_dot.astype(np.float32), h.astype(np.float32), valid.copy())
 
     def tactile_n(self) -> np.ndarray:
-        """(25,) what the pads read (N): clipped at saturation, 0 on invalid pads."""
-        return np.where(self.placement.pad_valid, np.minimum(self._pads()[0], PAD_FORCE_CLIP_N), 0.0)
+        """(25,) what the pads read (N): clipped at each pad's range (saturation), 0 on invalid pads."""
+        return np.where(self.placement.pad_valid, np.minimum(self._pads()[0], self.pad_range_n), 0.0)
 
     def glove_sample(self, rig: str, t_capture_ns: int, seq: int = 0) -> GloveSample:
         theta, theta_dot, h, valid = self.glove_state()
@@ -340,4 +349,12 @@ class SimWorld:
                            self.skeleton.bone_length_m, theta, theta_dot, np.minimum(h, FORCE_MAX_N), valid)
 
 
-__all__ = ["SimWorld", "SimulationError", "Randomization", "Placement", "LIFT_M", "RETRACT_M", "FINGER_R"]
+def pad_range_from_calibration(cal) -> np.ndarray:
+    """(25,) N each pad of a calibrated glove reads at full scale (its saturation); PAD_RANGE_N for a
+    disabled pad. `cal`: an edge.glove.calibration.Calibration (`edge.glove.calibration.load(path)`)."""
+    full = np.asarray(cal.apply(np.full(NUM_NODES, cal.full_scale_counts)), np.float64)
+    return np.where(full > 0, full, PAD_RANGE_N)
+
+
+__all__ = ["SimWorld", "pad_range_from_calibration", "PAD_RANGE_N", "SimulationError", "Randomization", "Placement",
+           "LIFT_M", "RETRACT_M", "FINGER_R"]

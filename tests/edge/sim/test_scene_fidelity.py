@@ -119,3 +119,28 @@ def test_grasp_pose_is_continuous_in_the_object_size(name, monkeypatch):
     # at most 2.5 mm of pose per mm of diameter (the object's own growth moves its centre 0.5-1 mm per mm)
     assert jumps.max() <= 2.5 * step_mm, f"{name}: the grasp pose jumps {jumps[worst]:.1f} mm between " \
         f"{sizes[worst]:.1f} and {sizes[worst + 1]:.1f} mm"
+
+
+def test_pads_saturate_at_the_glove_range_configurable_per_pad():
+    """Pressed into the table the pads feel far more than the glove reads: they read at most the glove's
+    range (paper: about 20 N), a scalar or one per pad; the object-only contact forces stay unclipped."""
+    from edge.glove.calibration import Calibration
+    from edge.sim.world import PAD_RANGE_N, pad_range_from_calibration
+
+    per_pad = np.full(NUM_NODES, 20.0)
+    per_pad[:12] = 8.0
+    readings = {}
+    for rng_n in (PAD_RANGE_N, 12.0, per_pad):
+        w = SimWorld("hand-18.5cm-right", "bottleS", "human", pad_range_n=rng_n)
+        w.reset(retract_m=0.0)
+        w.set_mount(0.0, -0.03)  # 3 cm down: the pinky side of the palm into the table
+        w.step(200)
+        raw, h = w.pad_forces_n(), w.tactile_n()
+        assert raw.max() > 25.0  # what the table pushes
+        np.testing.assert_array_equal(h, np.minimum(raw, np.broadcast_to(rng_n, (NUM_NODES,))))
+        readings[len(readings)] = h
+    assert PAD_RANGE_N == 20.0 and readings[0].max() == 20.0 and readings[1].max() == 12.0
+    assert readings[2][:12].max() <= 8.0
+    np.testing.assert_allclose(pad_range_from_calibration(Calibration.nominal(1)), 20.0, rtol=1e-6)
+    with pytest.raises(ValueError, match="pad_range_n"):
+        SimWorld("hand-18.5cm-right", "bottleS", pad_range_n=0.0)
