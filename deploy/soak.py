@@ -18,8 +18,8 @@ stores them flagged, so what is measured is the transport and the rejection
 path, not inference. RSS (VmRSS) of every process is sampled every second.
 
 Reported per process: RSS at the start and the end, the peak, and the slope
-in MB per 100k messages (least squares over the samples after the first 10 %
-of the messages, i.e. after warm-up); the load average; a table of RSS at
+in MB per 100k messages (least squares over the second half of the run, after
+start-up: infer loads torch, the recorder's queue fills to its working level); the load average; a table of RSS at
 each tenth of the run. `--json FILE` writes flat keys with units
 (`router_rss_end_mb`, `recorder_growth_mb_per_100k_msgs`, ...). Bounded: the
 publisher stops at --max-s, everything is stopped within 30 s after.
@@ -109,6 +109,27 @@ def _publish(endpoint: str, config: str | None, per_key: int, max_s: float, size
         print(json.dumps({"sent_per_key": sent, "t": round(time.monotonic() - t0, 2), "done": True}), flush=True)
 
 
+def _wait_ready(endpoint: str, config: str | None, names: list[str], procs: dict[str, subprocess.Popen],
+                logs: Path, timeout_s: float = 60.0) -> None:
+    """Wait (bounded) until each named service's liveliness token glh/<rig>/alive/<name> is up: subscribed."""
+    import zenoh
+
+    want = {f"glh/{RIG}/alive/{n}" for n in names}
+    deadline = time.monotonic() + timeout_s
+    with zenoh.open(_zenoh_conf(endpoint, config)) as z:
+        while want and time.monotonic() < deadline:
+            for reply in z.liveliness().get(f"glh/{RIG}/alive/**", timeout=1.0):
+                if reply.ok is not None:
+                    want.discard(str(reply.ok.key_expr))
+            for name, p in procs.items():
+                if p.poll() is not None:
+                    raise RuntimeError(f"{name} exited {p.returncode}: {(logs / f'{name}.log').read_text()[-400:]}")
+            if want:
+                time.sleep(0.2)
+    if want:
+        raise RuntimeError(f"not ready after {timeout_s:.0f} s: {', '.join(sorted(want))}")
+
+
 def _slope(points: list[tuple[float, float]]) -> float:
     """Least-squares slope of y over x."""
     if len(points) < 2:
@@ -155,7 +176,9 @@ def run(per_key: int = 1_000_000, max_s: float = 240.0, config: str | None = Non
         procs["baseline"] = base
         assert base.stdout is not None
         base.stdout.readline()  # "ready"
-        time.sleep(3.0)  # the services' subscribers (infer loads torch): a bound, the publisher also waits on matching
+        _wait_ready(endpoint, config, [s for s in services if s in ("recorder", "hand")], procs, logs)
+        if "infer" in services or "monitor" in services:
+            time.sleep(3.0)  # they declare no token before traffic: a bound for their subscribers (torch loads)
         for name, p in procs.items():
             if p.poll() is not None:
                 raise RuntimeError(f"{name} exited {p.returncode}: {(logs / f'{name}.log').read_text()[-400:]}")
@@ -221,7 +244,7 @@ def run(per_key: int = 1_000_000, max_s: float = 240.0, config: str | None = Non
                      "load_avg_5m": round(la5, 2), "zenoh_config": config or "default",
                      "payload_bytes": size, "congestion_control": "drop" if drop else "block",
                      "recorder_final_line": rec_line}
-        warm = 0.1 * 2 * sent
+        warm = 0.5 * 2 * sent  # the second half: start-up (torch, the recorder's queue) is over by then
         for name in procs:
             pts = [(r["sent"], r[name]) for r in series if r.get(name) is not None]
             if not pts:
