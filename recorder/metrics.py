@@ -3,24 +3,44 @@
     python -c "from recorder.metrics import attempts_from_recording, summarize; print(summarize(attempts_from_recording('bench/recordings/tk-stgn.mcap')))"
 
 An *attempt* is one recorded episode (start/stop events): its glove forces
-h (T, 25) N at the capture times, its labels (object, success, approach…)
-and, where commands were recorded, the per-command processing times.
+h (T, 25) N at the capture times, its labels (object, success, approach…),
+where commands were recorded the per-command processing times, and the
+grasp stage: from the policy's takeover (the first command; for a human
+demonstration the `closing` phase) to the lift (the `lift` phase).
 
-    SR        successful attempts / attempts, over all objects (%)
-    FEM-AT    F_AT_aver = Σ_o Σ_i mean_j h_t,oij ;  F_AT_std = Σ_o Σ_i std_j h_t,oij   (population std, /S)
-              h_t = the terminal force (last sample of the attempt), j over the S selected successful attempts
-    FEM-KE    per object the 5 key pads (highest mean force over its selected attempts and times);
-              F_KE = mean over the 5 key ranks of the mean over (objects, attempts, times) of that pad's force
-    FEM-MAE   the maximum force over all selected attempts, pads and times
-    S-Time    per attempt: the first time (from the episode start) after which more than 80 % of the forces
-              stay within ±5 % of their variation range around their end value; averaged over the attempts
-    P-Time    perception in -> command out: Command.t_command_ns - t_capture_ns of the sample it descends
-              from, averaged over all commands (ms); absent without commands (human operation)
+Each definition next to the paper's wording (§V-B):
 
-Force metrics use S successful attempts per object (paper: 5, chosen at
-random; here the first S in recording order unless a seed is given); an
-object with fewer than S successes contributes what it has (the count is
-reported as `n_selected`).
+    SR        "success rate": successful attempts / attempts over all objects (%), the base attempts only
+              (the extra attempts below serve the FEMs); with a 95 % Wilson score interval (sr_lo_pct,
+              sr_hi_pct; Wilson 1927, the interval for a binomial proportion)
+    FEM-AT    "F_AT_aver = Σ_o Σ_i mean_j h_t,oij ; F_AT_std = Σ_o Σ_i sqrt(Σ_j (h_t,oij - h̄_t,oi)² / S)",
+              "h_t,oij ... the terminal stage of grasping for the j-th successful attempt of the o-th object",
+              "five successful grasps for each of the 20 objects ... O=20, N=25, S=5": the terminal force
+              (last sample) over the S selected *successful* attempts only; "—" (NaN) when none succeeded
+    FEM-KE    "the top five key forces throughout the entire grasping process ... selected by sorting the
+              average value of contact forces across all selected attempts for a given object";
+              F_KE = 1/5 Σ_ranks (1/(O S T) Σ_o Σ_j Σ_n h): over the selected successes, NaN when none
+    FEM-MAE   "the maximum contact force observed across all selected grasping attempts and sampling pads"
+    S-Time    "the average time required for all grasping processes to reach force steady states from the
+              beginning. The force steady state refers to the fluctuation interval in which the value of the
+              contact force maintains a distance from the end state that does not exceed ±5 % of the maximum
+              range of variation. The steady-state time of a single grasp is the moment when more than 80 %
+              of the forces enter the steady state." Here (`s_time_grasp_s`): "the beginning" is the
+              policy's takeover and the grasping process ends at the lift; "the forces" are the pads in
+              contact during that stage (max > CONTACT_N); a pad is steady from the sample after which it
+              stays within ±5 % of its own range of variation (max - min over the stage) of its value at the
+              end of the stage; the grasp is steady from the first sample after which more than 80 % of the
+              pads in contact stay steady; S-Time = that time - takeover, averaged over the selected
+              successes. (`s_time_s`, the whole-episode rule over all 25 pads with untouched pads steady, is
+              kept as `s_time_legacy_s`: the training labels use it.)
+    P-Time    "the average time required from the input of perceptual features to the output of action
+              commands": Command.t_command_ns - t_capture_ns of the sample it descends from, averaged over
+              all commands (ms); absent without commands (human operation)
+
+Selection (the paper: "we conduct additional trials until five successful grasps are achieved" per
+object for the FEMs): the first S successes per object in attempt order, over the base *and* the extra
+attempts (labels `extra=true`), or a seeded random choice; an object with fewer than S successes
+contributes what it has and is listed in `short_objects` (the report marks its FEMs).
 """  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
@@ -36,6 +56,9 @@ STEADY_FRACTION = 0.8  # more than 80 % of the forces
 MIN_RANGE_N = 0.05  # an untouched pad (no variation) is steady: tolerance floor 5 % of 0.05 N
 KEY_PADS = 5
 SELECTED = 5
+CONTACT_N = 0.2  # a pad is "in contact" during the grasp stage when its force exceeds this (N)
+#: the grasp stage where a recording does not say (the bench's schedule: grasp pose at 1.8 s, lift at 5 s)
+TAKEOVER_S, LIFT_S = 1.8, 5.0
 
 
 @dataclass
@@ -48,6 +71,13 @@ class Attempt:
     force_n: np.ndarray  # (T, N) pad forces (invalid pads as recorded: 0)
     p_time_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (K,) per command
     labels: dict[str, str] = field(default_factory=dict)
+    takeover_s: float = TAKEOVER_S  # the grasp stage: policy takeover (s from the start) ..
+    lift_s: float = LIFT_S  # .. the lift
+
+    @property
+    def extra(self) -> bool:
+        """An extra attempt (run only to reach S successes for the FEMs; not counted in SR)."""
+        return str(self.labels.get("extra", "")).lower() == "true"
 
     @property
     def terminal_n(self) -> np.ndarray:
@@ -69,13 +99,49 @@ def steady_mask(force: np.ndarray, tolerance: float = STEADY_TOLERANCE, min_rang
 
 def s_time_s(force: np.ndarray, t_s: np.ndarray | None = None, rate_hz: float = 15.0,
              fraction: float = STEADY_FRACTION) -> float:
-    """S-Time of one attempt (s): the first time more than `fraction` of the forces are steady for good."""
+    """The legacy S-Time of one attempt (s, from the episode start, over all pads, untouched pads steady):
+    the first time more than `fraction` of the forces are steady for good. The training labels use it;
+    the bench reports `s_time_grasp_s`."""
     f = np.asarray(force, np.float64)
     t = np.arange(len(f)) / rate_hz if t_s is None else np.asarray(t_s, np.float64)
     steady = steady_mask(f).mean(axis=1) > fraction
     # steady "for good": from that sample on the grasp never leaves the steady state
     for_good = np.flip(np.minimum.accumulate(np.flip(steady)))
     return float(t[np.argmax(for_good)]) if for_good.any() else float(t[-1])
+
+
+def s_time_grasp_s(force: np.ndarray, t_s: np.ndarray, takeover_s: float = TAKEOVER_S, lift_s: float = LIFT_S,
+                   tolerance: float = STEADY_TOLERANCE, fraction: float = STEADY_FRACTION,
+                   contact_n: float = CONTACT_N) -> float:
+    """S-Time of one attempt per the paper (s from the takeover; module docstring): over the grasp stage
+    [takeover, lift) and the pads in contact in it; NaN when no pad touched anything."""
+    f = np.asarray(force, np.float64)
+    t = np.asarray(t_s, np.float64)
+    stage = (t >= takeover_s) & (t < lift_s)
+    if stage.sum() < 2:
+        return float("nan")
+    f, t = f[stage], t[stage]
+    touched = f.max(axis=0) > contact_n
+    if not touched.any():
+        return float("nan")
+    f = f[:, touched]
+    span = f.max(axis=0) - f.min(axis=0)
+    outside = np.abs(f - f[-1]) > tolerance * span
+    later = np.flip(np.maximum.accumulate(np.flip(outside, 0), axis=0), 0)  # outside now or at any later time
+    steady = (~later).mean(axis=1) > fraction
+    for_good = np.flip(np.minimum.accumulate(np.flip(steady)))
+    return float(t[np.argmax(for_good)] - takeover_s)
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """(lo, hi) in % of the 95 % Wilson score interval of a binomial proportion; (nan, nan) for n = 0."""
+    if n <= 0:
+        return float("nan"), float("nan")
+    p = successes / n
+    den = 1.0 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return 100.0 * max(0.0, mid - half), 100.0 * min(1.0, mid + half)
 
 
 # ---- aggregates ----------------------------------------------------------------------------
@@ -106,7 +172,10 @@ def select_successful(attempts: Sequence[Attempt], s: int = SELECTED,
 
 
 def fem_at(selected: dict[str, list[Attempt]]) -> tuple[float, float]:
-    """(F_AT_aver, F_AT_std) in N: Σ over objects and pads of the mean / std over attempts of terminal force."""
+    """(F_AT_aver, F_AT_std) in N: Σ over objects and pads of the mean / std over attempts of terminal force;
+    (nan, nan) when nothing was selected (no success: "—", not 0)."""
+    if not selected:
+        return float("nan"), float("nan")
     aver = std = 0.0
     for rs in selected.values():
         term = np.stack([a.terminal_n for a in rs]).astype(np.float64)  # (S, N)
@@ -136,6 +205,14 @@ def fem_mae(selected: dict[str, list[Attempt]]) -> float:
 
 
 def mean_s_time(selected: dict[str, list[Attempt]]) -> float:
+    """The mean per-paper S-Time (s_time_grasp_s) over the selected attempts that touched anything."""
+    vals = [s_time_grasp_s(a.force_n, a.t_s, a.takeover_s, a.lift_s) for rs in selected.values() for a in rs]
+    vals = [v for v in vals if not np.isnan(v)]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def mean_s_time_legacy(selected: dict[str, list[Attempt]]) -> float:
+    """The legacy S-Time (s_time_s: from t = 0, all pads) averaged over the selected attempts."""
     vals = [s_time_s(a.force_n, a.t_s) for rs in selected.values() for a in rs]
     return float(np.mean(vals)) if vals else float("nan")
 
@@ -146,25 +223,63 @@ def mean_p_time(attempts: Sequence[Attempt]) -> float:
 
 
 def summarize(attempts: Sequence[Attempt], s: int = SELECTED, seed: int | None = None) -> dict[str, float]:
-    """The paper's columns for one approach: sr_pct, fem_at_mean_n, fem_at_std_n, fem_ke_n, fem_mae_n,
-    s_time_s, p_time_ms, attempts, successes, n_selected."""
+    """The paper's columns for one approach: sr_pct (+ sr_lo_pct, sr_hi_pct: 95 % Wilson), fem_at_mean_n,
+    fem_at_std_n, fem_ke_n, fem_mae_n, s_time_s, p_time_ms, attempts, successes (base attempts), extra_attempts,
+    n_selected, short_objects (how many objects have fewer than s successes), and the legacy definitions on
+    the same attempts for comparison: s_time_legacy_s and legacy_* (FEMs over the base attempts' successes,
+    FEM-AT 0 when none)."""
+    base = [a for a in attempts if not a.extra]
     sel = select_successful(attempts, s, seed)
     aver, std = fem_at(sel)
-    return {"sr_pct": success_rate(attempts), "fem_at_mean_n": aver, "fem_at_std_n": std, "fem_ke_n": fem_ke(sel),
-            "fem_mae_n": fem_mae(sel), "s_time_s": mean_s_time(sel), "p_time_ms": mean_p_time(attempts),
-            "attempts": float(len(attempts)), "successes": float(sum(a.success for a in attempts)),
-            "n_selected": float(sum(len(v) for v in sel.values()))}
+    ok = sum(a.success for a in base)
+    lo, hi = wilson_interval(ok, len(base))
+    objs = per_object(attempts)
+    short = [o for o in objs if len(sel.get(o, ())) < s]
+    old_sel = select_successful(base, s, seed)
+    old_aver, old_std = fem_at(old_sel) if old_sel else (0.0, 0.0)
+    return {"sr_pct": success_rate(base), "sr_lo_pct": lo, "sr_hi_pct": hi, "fem_at_mean_n": aver,
+            "fem_at_std_n": std, "fem_ke_n": fem_ke(sel), "fem_mae_n": fem_mae(sel), "s_time_s": mean_s_time(sel),
+            "p_time_ms": mean_p_time(attempts), "attempts": float(len(base)), "successes": float(ok),
+            "extra_attempts": float(len(attempts) - len(base)),
+            "n_selected": float(sum(len(v) for v in sel.values())), "short_objects": float(len(short)),
+            "s_time_legacy_s": mean_s_time_legacy(old_sel), "legacy_fem_at_mean_n": old_aver,
+            "legacy_fem_at_std_n": old_std, "legacy_fem_ke_n": fem_ke(old_sel), "legacy_fem_mae_n": fem_mae(old_sel),
+            "legacy_n_selected": float(sum(len(v) for v in old_sel.values()))}
+
+
+def short_objects(attempts: Sequence[Attempt], s: int = SELECTED) -> dict[str, int]:
+    """object -> its successes, for the objects with fewer than s (their FEMs are over fewer attempts)."""
+    out = {}
+    for o, rs in per_object(attempts).items():
+        n = sum(a.success for a in rs)
+        if n < s:
+            out[o] = n
+    return out
 
 
 def per_object_sr(attempts: Sequence[Attempt]) -> dict[str, tuple[int, int]]:
-    """object -> (successes, attempts)."""
-    return {o: (sum(a.success for a in rs), len(rs)) for o, rs in per_object(attempts).items()}
+    """object -> (successes, attempts) over the base attempts (extra attempts only serve the FEMs)."""
+    base = [a for a in attempts if not a.extra]
+    return {o: (sum(a.success for a in rs), len(rs)) for o, rs in per_object(base).items()}
 
 
 # ---- from recordings ------------------------------------------------------------------------
 
 def _truthy(v: str | None) -> bool:
     return str(v).lower() in ("true", "1", "yes", "held", "success")
+
+
+def _grasp_stage(a, t_s: np.ndarray, t_start_ns: int) -> tuple[float, float]:
+    """(takeover, lift) s from the start: the first sample a command descends from (a policy's takeover),
+    else a `closing` phase event (human demonstration), else TAKEOVER_S; the `lift` phase event, else LIFT_S."""
+    phases = {str(e.labels.get("phase")): (e.t_capture_ns - t_start_ns) / 1e9 for e in reversed(a.events)
+              if e.kind == "phase"}
+    takeover = phases.get("closing", TAKEOVER_S)
+    if a.command_setpoint is not None:
+        commanded = np.flatnonzero(np.isfinite(a.command_setpoint).all(axis=1))
+        if commanded.size:
+            takeover = float(t_s[commanded[0]])
+    return float(takeover), float(phases.get("lift", LIFT_S))
 
 
 def attempts_from_recording(paths: str | Path | Sequence[str | Path], where: dict[str, str] | None = None,
@@ -195,6 +310,7 @@ def attempts_from_recording(paths: str | Path | Sequence[str | Path], where: dic
               for _k, _l, m in rec.messages(f"glh/{info.rig}/command",
                                             info.log_start_ns, info.log_end_ns)
               if isinstance(m, Command) and not m.safe and info.t_start_ns <= m.t_capture_ns < t_end]
+        takeover, lift = _grasp_stage(a, t_s, info.t_start_ns)
         out.append(Attempt(labels.get("object", "?"), _truthy(labels.get("success")), t_s, force,
-                           np.asarray(pt, np.float64), labels))
+                           np.asarray(pt, np.float64), labels, takeover, lift))
     return out

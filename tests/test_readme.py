@@ -32,7 +32,7 @@ SCALE = {
     ("train", "--epochs"): "1",
     ("bench", "--objects"): "carambola",
 }
-BENCH_EXTRA = ["--attempts", "1", "--jobs", "1", "--no-progress"]
+BENCH_EXTRA = ["--attempts", "1", "--max-attempts", "1", "--jobs", "1", "--no-progress"]
 
 
 def tour() -> list[tuple[list[str], bool]]:

@@ -26,6 +26,7 @@ EXAMPLES = """examples:
   glh bench grasp --preset robustness --out reports/robustness
   glh bench grasp --preset table3 --quick                        # CI smoke test, < 3 min
   glh bench grasp --approach human,admittance --objects seen --attempts 15
+  glh bench grasp --approach admittance --objects all --max-attempts 15   # no extra attempts for the FEMs
   glh bench grasp --approach tk-stgn,act --checkpoint tk-stgn.pt --checkpoint act=act.pt \\
       --objects bottleS,bottleP --setting invalid-pads --hand ti5-right
 presets: table3, table4, robustness, hands, dataset-growth (see inference/grasp_bench/presets.py)
@@ -52,6 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--train-grasps", type=int, default=None, help="demonstrations per demonstrator and object (30)")
     p.add_argument("--train-epochs", type=int, default=None, help="training epochs (10)")
     p.add_argument("--select", type=int, default=5, help="successful attempts per object for the FEMs (S=5)")
+    p.add_argument("--max-attempts", type=int, default=45, metavar="N",
+                   help="extra attempts (not counted in SR) until each object has --select successes for the "
+                        "FEMs, up to N attempts per object in all (paper: 'additional trials until five "
+                        "successful grasps'; default: %(default)s; --attempts or less: none)")
     p.add_argument("--backend", choices=("torch", "onnx", "auto"), default="torch", help="model predictor backend")
     p.add_argument("--quick", action="store_true", help="2 objects, 2 attempts, tiny training: CI smoke test")
     p.add_argument("--json", default=None, metavar="FILE", help="also write the figures as flat JSON")
@@ -91,6 +96,35 @@ def _interrupt_on_sigterm() -> None:
         signal.signal(signal.SIGTERM, handler)
 
 
+def _rounds(todo: list[AttemptSpec], args: argparse.Namespace, desc: str):
+    """The planned attempts, then rounds of extra ones (labelled extra) for each (row, object) with fewer
+    than --select successes, until it has them or --max-attempts attempts in all."""
+    ok: dict[tuple[str, str], int] = {}
+    tried: dict[tuple[str, str], int] = {}
+    last: dict[tuple[str, str], AttemptSpec] = {}
+    numbers: dict[str, int] = {}
+    rnd = 0
+    while todo:
+        for r in run_all(todo, args.jobs, not args.no_progress, desc=desc if rnd == 0 else f"{desc} extra {rnd}"):
+            k = (r.spec.cell, r.spec.object)
+            ok[k] = ok.get(k, 0) + bool(r.success and not r.error)
+            tried[k] = tried.get(k, 0) + 1
+            last[k] = r.spec
+            numbers[r.spec.cell] = max(numbers.get(r.spec.cell, 0), r.spec.number + 1)
+            yield r
+        rnd += 1
+        todo = []
+        for k, spec in last.items():
+            n = min(args.select - ok[k], args.max_attempts - tried[k])
+            for i in range(max(n, 0)):
+                todo.append(dataclasses.replace(spec, attempt=spec.attempt + 1 + i, number=numbers[spec.cell],
+                                                extra=True))
+                numbers[spec.cell] += 1
+            if n > 0:
+                last[k] = todo[-1]
+        last = {k: v for k, v in last.items() if v.extra and v in todo}
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     _interrupt_on_sigterm()
@@ -116,6 +150,10 @@ def main(argv: list[str] | None = None) -> int:
             plan.fig_objects = tuple(o for o in ("pitaya", "bottleP") if o in plan.objects) or plan.objects[:2]
         if args.attempts < 1:
             raise ValueError("--attempts must be at least 1")
+        if args.select < 1 or args.max_attempts < 1:
+            raise ValueError(f"--select {args.select} / --max-attempts {args.max_attempts}: use 1 or more")
+        if args.quick:  # a smoke test: the extra attempts exercised, not run to 45
+            args.max_attempts = min(args.max_attempts, plan.attempts + 2)
         if args.seed < 0:
             raise ValueError(f"--seed {args.seed}: use 0 or more")
         from edge.hand.profile import load_profile
@@ -172,12 +210,13 @@ def main(argv: list[str] | None = None) -> int:
         for lab, f in files.items():
             writers[lab] = SessionWriter(f, metadata={"source": "glh bench grasp", "row": lab, "command": command})
             writers[lab].__enter__()
-        for r in run_all(todo, args.jobs, not args.no_progress, desc=plan.name):
+        for r in _rounds(todo, args, plan.name):
             w = writers[r.spec.cell]
             if r.error:  # the attempt counts as failed; its start/stop events say why
                 errors += 1
                 print(f"glh bench grasp: {r.spec.cell} {r.spec.object} #{r.spec.attempt}: {r.error}", file=sys.stderr)
-                labels = {"object": r.spec.object, "success": "false", "error": r.error[:200], "cell": r.spec.cell}
+                labels = {"object": r.spec.object, "success": "false", "error": r.error[:200], "cell": r.spec.cell,
+                          "extra": str(r.spec.extra).lower()}
                 for kind, dt in (("start", 0), ("stop", 10_000_000_000)):
                     ev = Event(r.spec.rig, 0 if kind == "start" else 1, r.spec.t0_ns + dt, kind, r.spec.number, labels)
                     w.write(codec.key_for(ev), codec.encode(ev), ev.t_capture_ns)
@@ -195,6 +234,11 @@ def main(argv: list[str] | None = None) -> int:
     rows = {lab: M.summarize(a, args.select, seed=args.seed) for lab, a in attempts.items()}
     wall = time.perf_counter() - t_start
     notes = list(plan.notes)
+    for lab, a in attempts.items():
+        short = M.short_objects(a, args.select)
+        if short:
+            notes.append(f"{lab}: fewer than {args.select} successes in {args.max_attempts} attempts (FEMs marked *): "
+                         + ", ".join(f"{o} {n}" for o, n in short.items()))
     if errors:
         notes.append(f"{errors} attempt(s) ended in a simulation error (counted as failed)")
     notes.append(f"hand: {', '.join(sorted({c.hand for c in plan.cells if c.approach != 'human'}) or ['-'])}; "

@@ -19,7 +19,7 @@ import numpy as np
 from protocol.topology import NODE_NAMES
 from recorder import metrics as M
 
-COLUMNS = (("sr_pct", "SR", "{:.2f} %"), ("fem_at", "FEM-AT", ""), ("fem_ke_n", "FEM-KE", "{:.2f} N"),
+COLUMNS = (("sr_pct", "SR [95 % CI]", "{:.2f} %"), ("fem_at", "FEM-AT", ""), ("fem_ke_n", "FEM-KE", "{:.2f} N"),
            ("fem_mae_n", "FEM-MAE", "{:.2f} N"), ("s_time_s", "S-Time", "{:.2f} s"),
            ("p_time_ms", "P-Time", "{:.2f} ms"))
 
@@ -29,18 +29,29 @@ def _fmt(v: float, f: str) -> str:
 
 
 def row_cells(s: dict[str, float]) -> list[str]:
+    """SR with its 95 % Wilson interval; FEMs "—" without a success and marked * when some object has fewer
+    than S successes (its FEMs are over fewer attempts)."""
     out = []
+    mark = " *" if s.get("short_objects", 0) else ""
     for key, _name, f in COLUMNS:
         if key == "fem_at":
-            out.append("—" if s["n_selected"] == 0 else f"{s['fem_at_mean_n']:.2f} ± {s['fem_at_std_n']:.2f} N")
+            out.append("—" if s["n_selected"] == 0 else f"{s['fem_at_mean_n']:.2f} ± {s['fem_at_std_n']:.2f} N{mark}")
+        elif key == "sr_pct" and "sr_lo_pct" in s and not math.isnan(s["sr_lo_pct"]):
+            out.append(f"{s['sr_pct']:.2f} % [{s['sr_lo_pct']:.1f}, {s['sr_hi_pct']:.1f}]")
+        elif key.startswith("fem_") and s["n_selected"]:
+            out.append(_fmt(s[key], f) + mark)
         else:
             out.append(_fmt(s[key], f))
     return out
 
 
+def _counts(s: dict[str, float]) -> str:
+    return f"{int(s['attempts'])}+{int(s.get('extra_attempts', 0))} ({int(s['n_selected'])})"
+
+
 def text_table(rows: dict[str, dict[str, float]]) -> str:
-    head = ["approach"] + [c[1] for c in COLUMNS] + ["n (sel)"]
-    body = [[r] + row_cells(s) + [f"{int(s['attempts'])} ({int(s['n_selected'])})"] for r, s in rows.items()]
+    head = ["approach"] + [c[1] for c in COLUMNS] + ["n+extra (sel)"]
+    body = [[r] + row_cells(s) + [_counts(s)] for r, s in rows.items()]
     widths = [max(len(x[i]) for x in [head] + body) for i in range(len(head))]
     lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths, strict=True))]
     lines += ["  ".join(c.ljust(w) for c, w in zip(b, widths, strict=True)) for b in body]
@@ -49,13 +60,28 @@ def text_table(rows: dict[str, dict[str, float]]) -> str:
 
 def markdown(title: str, rows: dict[str, dict[str, float]], per_obj: dict[str, dict[str, tuple[int, int]]],
              command: str, notes: Sequence[str], wall_s: float) -> str:
-    head = ["approach"] + [c[1] for c in COLUMNS] + ["attempts (selected)"]
+    head = ["approach"] + [c[1] for c in COLUMNS] + ["attempts + extra (selected)"]
     md = [f"# glh bench grasp — {title}", "", f"`{command}`", "",
           f"Wall time {wall_s:.0f} s. Metrics computed from the recordings in `recordings/` (recorder.metrics).", ""]
     md += [f"> {n}" for n in notes] + ([""] if notes else [])
     md += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    md += ["| " + " | ".join([r] + row_cells(s) + [f"{int(s['attempts'])} ({int(s['n_selected'])})"]) + " |"
+    md += ["| " + " | ".join([r] + row_cells(s) + [_counts(s)]) + " |"
            for r, s in rows.items()]
+    md += ["", "## The paper's definitions next to the bench's earlier ones (same recordings)", "",
+           "S-Time: now from the takeover to the lift over the pads in contact (earlier: from t = 0 over all 25 "
+           "pads, untouched pads steady). FEMs: now over S successes per object including extra attempts, "
+           "— without a success (earlier: the base attempts' successes, FEM-AT 0.00 without one).", "",
+           "| row | S-Time | S-Time (earlier) | FEM-AT | FEM-AT (earlier) | FEM-KE | FEM-KE (earlier) | "
+           "FEM-MAE | FEM-MAE (earlier) | selected (earlier) |", "|" + "---|" * 10]
+    for r, s in rows.items():
+        if "s_time_legacy_s" not in s:
+            continue
+        at = "—" if not s["n_selected"] else f"{s['fem_at_mean_n']:.2f} ± {s['fem_at_std_n']:.2f}"
+        md.append(f"| {r} | {_fmt(s['s_time_s'], '{:.2f} s')} | {_fmt(s['s_time_legacy_s'], '{:.2f} s')} | {at} | "
+                  f"{s['legacy_fem_at_mean_n']:.2f} ± {s['legacy_fem_at_std_n']:.2f} | "
+                  f"{_fmt(s['fem_ke_n'], '{:.2f}')} | {_fmt(s['legacy_fem_ke_n'], '{:.2f}')} | "
+                  f"{_fmt(s['fem_mae_n'], '{:.2f}')} | {_fmt(s['legacy_fem_mae_n'], '{:.2f}')} | "
+                  f"{int(s['n_selected'])} ({int(s['legacy_n_selected'])}) |")
     objs = list(dict.fromkeys(o for v in per_obj.values() for o in v))
     md += ["", "## Per-object SR (successes / attempts)", "", "| row | " + " | ".join(objs) + " |",
            "|" + "---|" * (len(objs) + 1)]
@@ -66,14 +92,18 @@ def markdown(title: str, rows: dict[str, dict[str, float]], per_obj: dict[str, d
 
 
 def flat_json(preset: str, rows: dict[str, dict[str, float]], per_obj: dict[str, dict[str, tuple[int, int]]]) -> dict:
-    units = {"sr_pct": "sr_pct", "fem_at_mean_n": "fem_at_mean_n", "fem_at_std_n": "fem_at_std_n",
+    units = {"sr_pct": "sr_pct", "sr_lo_pct": "sr_lo_pct", "sr_hi_pct": "sr_hi_pct",
+             "extra_attempts": "extra_attempts", "short_objects": "short_objects",
+             "s_time_legacy_s": "s_time_legacy_s", "legacy_fem_at_mean_n": "legacy_fem_at_mean_n",
+             "legacy_fem_ke_n": "legacy_fem_ke_n", "legacy_fem_mae_n": "legacy_fem_mae_n",
+             "fem_at_mean_n": "fem_at_mean_n", "fem_at_std_n": "fem_at_std_n",
              "fem_ke_n": "fem_ke_n", "fem_mae_n": "fem_mae_n", "s_time_s": "s_time_s", "p_time_ms": "p_time_ms",
              "attempts": "attempts", "n_selected": "selected_attempts"}
     out: dict[str, float | None] = {}
     for r, s in rows.items():
         base = f"grasp.{preset}.{r.replace('/', '.')}"
         for k, name in units.items():
-            v = s[k]
+            v = s.get(k, float("nan"))
             none = (isinstance(v, float) and math.isnan(v)) or (k.startswith("fem_at") and not s["n_selected"])
             out[f"{base}.{name}"] = None if none else v
         for o, (ok, n) in per_obj[r].items():

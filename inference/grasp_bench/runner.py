@@ -76,6 +76,7 @@ class AttemptSpec:
     cell: str = ""  # which table cell (recording) the attempt belongs to
     number: int = 0  # episode number inside the recording
     backend: Backend = "torch"
+    extra: bool = False  # an extra attempt, run only to reach S successes for the FEMs (not counted in SR)
 
     @property
     def episode_seed(self) -> int:
@@ -103,7 +104,8 @@ class AttemptResult:
 
 def _labels(spec: AttemptSpec) -> dict[str, str]:
     return {"approach": spec.approach, "hand": "human" if spec.approach == "human" else spec.hand,
-            "setting": spec.setting, "attempt": str(spec.attempt), "seed": str(spec.seed), "cell": spec.cell}
+            "setting": spec.setting, "attempt": str(spec.attempt), "seed": str(spec.seed), "cell": spec.cell,
+            "extra": str(spec.extra).lower()}
 
 
 # ---- predictors, cached per worker ------------------------------------------------------------
@@ -221,11 +223,13 @@ def _run_robot(spec: AttemptSpec) -> AttemptResult:
     z0 = float(world.object_pos()[2])
     in_hand_at_lift = None
     state = None
+    took_over = False
     try:
         for k in range(n_control):
             t = k / CONTROL_HZ
             if in_hand_at_lift is None and t >= LIFT_START_S:
                 in_hand_at_lift = world.object_in_palm()
+                emit(Event(spec.rig, 0, t_ns(t), "phase", spec.number, {"phase": "lift", "object": obj.name}))
             world.set_mount(RETRACT_M * (1.0 - minimum_jerk((t - 1.0) / 0.8)),
                             LIFT_M * minimum_jerk((t - LIFT_START_S) / LIFT_DURATION_S))
             if k >= next_glove:
@@ -236,6 +240,10 @@ def _run_robot(spec: AttemptSpec) -> AttemptResult:
                 x = np.stack([sample.bone_length_m, sample.angle_rad, sample.angular_velocity_rad_s,
                               sample.force_n], axis=-1)
                 window.append(model_input(x, sample.pad_valid))
+                if t >= POLICY_FROM_S and not took_over:  # the grasp stage of the metrics starts here
+                    took_over = True
+                    emit(Event(spec.rig, 0, t_ns(t), "phase", spec.number, {"phase": "closing", "takeover": "true",
+                                                                           "object": obj.name}))
                 if t >= POLICY_FROM_S and len(window) == history:
                     target = None
                     if pred is not None:  # a learned approach

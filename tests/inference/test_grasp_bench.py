@@ -62,7 +62,7 @@ def test_learned_attempt_records_targets_and_commands(checkpoint):
 def test_end_to_end_from_recordings(tmp_path, checkpoint, capsys):
     out = tmp_path / "rep"
     rc = main(["--approach", "human,tk-stgn,admittance", "--objects", "bottleS", "--attempts", "1",
-               "--checkpoint", checkpoint, "--jobs", "1", "--out", str(out), "--no-progress",
+               "--checkpoint", checkpoint, "--jobs", "1", "--out", str(out), "--no-progress", "--max-attempts", "1",
                "--json", str(tmp_path / "g.json")])
     assert rc == 0
     text = capsys.readouterr().out
@@ -73,6 +73,27 @@ def test_end_to_end_from_recordings(tmp_path, checkpoint, capsys):
     assert {p.name for p in out.iterdir()} >= {"report.md", "metrics.json", "per_object_sr.csv", "recordings"}
     assert (out / "recordings" / "tk-stgn.mcap").stat().st_size > 0
     assert (out / "sr_per_object.png").exists() and (out / "key_forces_bottleS.png").exists()
+
+
+def test_extra_attempts_until_s_successes_serve_the_fems_not_the_sr(tmp_path, capsys):
+    """--select 2 with 1 attempt: extra attempts (labelled extra) until 2 successes or --max-attempts in all;
+    SR counts the base attempt only, the FEMs take the extra successes; the SR carries a Wilson interval."""
+    from recorder import metrics as M
+
+    out = tmp_path / "rep"
+    rc = main(["--approach", "human", "--objects", "bottleS", "--attempts", "1", "--select", "2",
+               "--max-attempts", "3", "--jobs", "1", "--out", str(out), "--no-progress",
+               "--json", str(tmp_path / "g.json")])
+    assert rc == 0
+    fig = json.loads((tmp_path / "g.json").read_text())
+    a = M.attempts_from_recording(out / "recordings" / "human.mcap")
+    extra = [x for x in a if x.extra]
+    assert fig["grasp.custom.human.attempts"] == 1.0 and fig["grasp.custom.human.extra_attempts"] == len(extra)
+    ok = sum(x.success for x in a)
+    assert 1 <= len(extra) <= 2 and (ok >= 2 or len(a) == 3)  # stopped at 2 successes, or at the cap
+    assert fig["grasp.custom.human.selected_attempts"] == min(ok, 2)
+    assert fig["grasp.custom.human.sr_lo_pct"] < fig["grasp.custom.human.sr_pct"] or ok == 0
+    assert "[" in capsys.readouterr().out  # the interval is printed
 
 
 def test_preset_quick_trains_what_it_needs_then_reuses_it(tmp_path, capsys):

@@ -130,3 +130,49 @@ def test_from_recording(tmp_path):
     s = M.summarize(a)
     assert s["sr_pct"] == 50.0 and s["fem_at_mean_n"] == 3.0 and s["fem_mae_n"] == 3.0
     assert len(M.attempts_from_recording(path, where={"approach": "y"})) == 0
+
+
+def test_s_time_per_paper_from_takeover_to_lift_over_pads_in_contact():
+    # 15 Hz, 10 s; 4 pads touched of 25. Takeover at 1.8 s, lift at 5 s. Pads 0-2 ramp 0 -> 6 N from 2 s to
+    # 3 s and hold; pad 3 ramps to 4 N by 3.5 s. After the lift everything wobbles (must not count).
+    t = np.arange(150) / 15.0
+    f = np.zeros((150, 25))
+    f[:, :3] = (np.clip((t - 2.0) / 1.0, 0, 1) * 6.0)[:, None]
+    f[:, 3] = np.clip((t - 2.0) / 1.5, 0, 1) * 4.0
+    f[t >= 5.0, :4] += np.sin(t[t >= 5.0] * 20)[:, None]
+    # pads 0-2 steady from the first sample >= 2.95 s (within 0.3 N of 6); pad 3 from ~3.43 s; 3/4 = 75 % is
+    # not "more than 80 %", so the grasp is steady when pad 3 is: the first sample with 4 - f <= 0.2
+    k3 = int(np.flatnonzero(4.0 - f[:, 3] <= 0.2 + 1e-12)[0])
+    assert M.s_time_grasp_s(f, t, 1.8, 5.0) == pytest.approx(t[k3] - 1.8)
+    # the legacy rule: from t = 0 over all 25 pads, 21 untouched pads steady from the start -> 0 s here
+    assert M.s_time_s(f, t) == 0.0  # 21 of 25 pads (84 %) untouched: "steady" before anything happened
+    # nothing touched: no S-Time (not 0)
+    assert math.isnan(M.s_time_grasp_s(np.zeros((150, 25)), t))
+
+
+def test_wilson_interval_and_sr_over_base_attempts_only():
+    lo, hi = M.wilson_interval(0, 15)
+    assert lo == 0.0 and hi == pytest.approx(20.39, abs=0.01)
+    lo, hi = M.wilson_interval(15, 15)
+    assert lo == pytest.approx(79.61, abs=0.01) and hi == 100.0
+    lo, hi = M.wilson_interval(12, 15)
+    assert lo == pytest.approx(54.81, abs=0.01) and hi == pytest.approx(92.95, abs=0.01)
+    ok, bad = [[1.0, 0.0], [2.0, 0.0]], [[0.0, 0.0]]
+    a = [att("A", True, ok), att("A", False, bad), att("B", False, bad), att("B", False, bad)]
+    extra = [att("A", True, ok), att("B", True, [[3.0, 0.0], [5.0, 0.0]])]
+    for x in extra:
+        x.labels["extra"] = "true"
+    s = M.summarize(a + extra, s=2)
+    assert s["sr_pct"] == 25.0 and s["attempts"] == 4 and s["extra_attempts"] == 2
+    assert M.per_object_sr(a + extra) == {"A": (1, 2), "B": (0, 2)}
+    # the FEMs take the extra successes: A 2 of 2, B 1 of 2 (short)
+    assert s["n_selected"] == 3 and s["short_objects"] == 1 and M.short_objects(a + extra, 2) == {"B": 1}
+    assert s["fem_at_mean_n"] == pytest.approx(2.0 + 5.0) and s["legacy_fem_at_mean_n"] == pytest.approx(2.0)
+
+
+def test_fems_are_nan_without_successes():
+    s = M.summarize([att("A", False, [[1.0]]), att("A", False, [[2.0]])])
+    assert s["n_selected"] == 0 and s["sr_pct"] == 0.0
+    for k in ("fem_at_mean_n", "fem_at_std_n", "fem_ke_n", "fem_mae_n", "s_time_s"):
+        assert math.isnan(s[k]), k
+    assert s["legacy_fem_at_mean_n"] == 0.0  # what the old definition printed
