@@ -34,7 +34,10 @@ error, read after every command and every period while idle) applies the safe st
 `error` Event naming the actuators and faults, and latches until a reading newer than the fault shows
 none; then inputs newer than that are needed to resume. A target that reached the inbox before
 the glove sample it was computed from (Inbox.sample_behind) waits for that
-sample, a quarter period at most.
+sample, a quarter period at most. The loop reads time and waits through the
+inbox's clock (`Inbox(clock=...)`): real time in the service, a
+`protocol.clock.ManualClock` in tests, where each of these deadlines is met
+at exactly its time.
 """
 
 from __future__ import annotations
@@ -135,7 +138,10 @@ class Inbox:
                  clock: Callable[[], float] = time.monotonic):
         self.cfg = cfg
         self.clock_ns, self.clock = clock_ns, clock
-        self.cond = threading.Condition()
+        # a clock that also times waits (protocol.clock.ManualClock) makes the condition control_loop waits on
+        make_cond = getattr(clock, "condition", None)
+        self.cond: threading.Condition = make_cond() if make_cond is not None else threading.Condition()
+        self._wait: Callable[[threading.Condition, float], bool] | None = getattr(clock, "wait", None)
         self.target: Target | None = None
         self.sample: GloveSample | None = None
         self.t_target = -math.inf  # clock() of arrival
@@ -343,6 +349,10 @@ class Inbox:
             self.received[type(msg).__name__] += 1
             self.cond.notify_all()
 
+    def wait(self, timeout_s: float) -> bool:
+        """With `cond` held: until a put()/estop notifies or timeout_s pass on this inbox's clock."""
+        return self._wait(self.cond, timeout_s) if self._wait is not None else self.cond.wait(timeout_s)
+
     def trigger_estop(self, reason: str = "estop") -> None:
         with self.cond:
             self.estop = reason
@@ -495,15 +505,16 @@ def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Ca
     p, stats = ctl.profile, stats if stats is not None else LoopStats()
     names, name = p.actuator_names, profile_name or p.name
     period = cfg.period_s
+    clock, clock_ns = inbox.clock, inbox.clock_ns  # monotonic s and wall ns: the inbox's, real unless injected
     stale_s = cfg.watchdog_periods * period
     mode: Mode = "waiting"
     t_safe = -math.inf  # monotonic time of the last safe entry: resume only on data newer than it
-    t_end = time.monotonic() + cfg.duration_s if cfg.duration_s else math.inf
+    t_end = clock() + cfg.duration_s if cfg.duration_s else math.inf
     t_capture = 0  # of the data the last command descends from; 0 until the first one
     state: DriverState | None = None
 
     def stamp() -> int:  # never 0 on the wire: before any data, the time of the message itself
-        return t_capture or time.time_ns()
+        return t_capture or clock_ns()
 
     def event(kind: str, **labels: str) -> None:
         emit(Event(cfg.rig, 0, stamp(), kind, labels={k: str(v) for k, v in labels.items()}))
@@ -529,7 +540,7 @@ def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Ca
         elif faults:
             t_fault_ns = max(t_fault_ns, state.t_read_ns)
         elif mode == "fault" and state.t_read_ns > t_fault_ns:  # cleared, on data newer than the fault
-            mode, t_safe = "safe", time.monotonic()  # and then resume only on inputs newer than this
+            mode, t_safe = "safe", clock()  # and then resume only on inputs newer than this
             event("info", reason="device fault cleared; resuming on fresh inputs")
             log.warning("%s: device fault cleared", cfg.rig)
         return faults
@@ -537,12 +548,12 @@ def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Ca
     def go_safe(kind: str, reason: str, **labels: str) -> None:
         nonlocal mode, t_safe
         driver.safe()
-        t_safe = time.monotonic()
+        t_safe = clock()
         sp = driver.last_setpoint if driver.last_setpoint is not None else p.open_position
         ctl.reset_to(sp)
         mode = "estop" if kind == "estop" else "safe"
         stats.safe_entries += 1
-        emit(Command(cfg.rig, 0, stamp(), time.time_ns(), name, names, ctl.setpoint, p.force_ceiling_n,
+        emit(Command(cfg.rig, 0, stamp(), clock_ns(), name, names, ctl.setpoint, p.force_ceiling_n,
                      safe=True, reason=reason))
         event(kind, reason=reason, safe_state=p.safe_state, **labels)
         log.warning("%s: %s -> safe state (%s)", cfg.rig, reason, p.safe_state)
@@ -553,33 +564,38 @@ def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Ca
         ctl.reset_to(driver.last_setpoint if driver.last_setpoint is not None else p.open_position)
         while not stop.is_set():
             with inbox.cond:
-                now = time.monotonic()
+                now = clock()
                 deadlines = [now + period, t_end]
                 if mode == "active":  # wake exactly when the inputs turn stale
                     deadlines += [inbox.t_sample + stale_s] + ([inbox.t_target + stale_s] if needs_target else [])
                 if inbox.pending is not None:
                     deadlines.append(inbox.pending[2])
                 fresh = inbox.new_target if needs_target else inbox.new_sample
-                if not fresh and inbox.estop is None:
+                if not fresh and (inbox.estop is None or mode == "estop"):  # latched estop: wait, do not spin
                     t_wake = min(deadlines)
-                    inbox.cond.wait(max(0.0, t_wake - now))
-                    if mode == "active" and time.monotonic() - t_wake > OVERSLEEP_S and inbox.estop is None \
-                            and not (inbox.new_target if needs_target else inbox.new_sample):
+                    inbox.wait(max(0.0, t_wake - now))
+                    if mode == "active" and clock() - t_wake > OVERSLEEP_S:
                         # this process woke late (it was not scheduled): inputs that arrived meanwhile may still be
-                        # on their way through its own callbacks; let them in (a quarter period at most) before
-                        # judging them stale
-                        inbox.cond.wait(0.25 * period)
-                now = time.monotonic()
-                inbox.poll(now, force=needs_target and now - inbox.t_target > stale_s)
+                        # on their way through its own callbacks; let them all in (a quarter period at most) before
+                        # judging them stale: a sample alone does not end the wait for its target
+                        t_grace = clock() + 0.25 * period
+                        while inbox.estop is None and not stop.is_set() and clock() >= min(
+                                inbox.t_sample, inbox.t_target if needs_target else math.inf) + stale_s:
+                            left = t_grace - clock()
+                            if left <= 0:
+                                break
+                            inbox.wait(left)
+                now = clock()
+                inbox.poll(now, force=needs_target and now >= inbox.t_target + stale_s)
                 if needs_target and inbox.new_target and inbox.sample_behind():
                     # the target's own glove sample is on its way: step with it, not with the one before it
                     t_hold = min(inbox.t_target + 0.25 * period, t_end)
                     while inbox.sample_behind() and inbox.estop is None and not stop.is_set():
-                        left = t_hold - time.monotonic()
+                        left = t_hold - clock()
                         if left <= 0:
                             break
-                        inbox.cond.wait(left)
-                    now = time.monotonic()
+                        inbox.wait(left)
+                    now = clock()
                 target, sample = inbox.target, inbox.sample
                 t_in = min(inbox.t_sample, inbox.t_target if needs_target else math.inf)
                 fresh = inbox.new_target if needs_target else inbox.new_sample
@@ -595,7 +611,7 @@ def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Ca
             if mode == "fault":  # latched: read on, until the device reports the fault gone
                 publish_state()
                 continue
-            stale = now - t_in > stale_s
+            stale = now >= t_in + stale_s  # the same sum as the wake-up deadline: woken at it, stale at it
             if stale:
                 if mode == "active":
                     go_safe("watchdog", f"inputs older than {stale_s * 1e3:.0f} ms")
@@ -624,7 +640,7 @@ def control_loop(ctl: HandController, driver: HandDriver, inbox: Inbox, emit: Ca
             t_capture = (target.t_capture_ns if target is not None and needs_target else sample.t_capture_ns)
             sp, limit, reason = ctl.step(target if needs_target else None, sample, state)
             driver.send(sp, limit)
-            t_cmd = time.time_ns()
+            t_cmd = clock_ns()
             emit(Command(cfg.rig, 0, t_capture, t_cmd, name, names, sp, limit, reason=reason))
             stats.commands += 1
             stats.latency_ms.append((t_cmd - t_capture) / 1e6)

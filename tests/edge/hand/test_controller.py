@@ -10,6 +10,7 @@ from edge.hand.controller import ControllerConfig, HandController, Inbox, contro
 from edge.hand.ideal import IdealHandDriver
 from edge.hand.profile import load_profile, profiles
 from protocol import codec
+from protocol.clock import ManualClock
 from protocol.messages import Command, Event, GloveSample, Target
 from protocol.topology import NODE_INDEX
 
@@ -117,10 +118,13 @@ def test_inbox_drops_bad_input_and_counts_it():
 # ---- the loop: watchdog, resume, estop --------------------------------------------------
 
 class Loop:
-    def __init__(self, profile="inspire-right", rate_hz=50.0, **kw):
+    """control_loop in a thread on the ideal driver; with a ManualClock its time moves only with advance()."""
+
+    def __init__(self, profile="inspire-right", rate_hz=50.0, clock: ManualClock | None = None, **kw):
         self.p = load_profile(profile)
         self.cfg = ControllerConfig(rig="r", rate_hz=rate_hz, **kw)
-        self.inbox = Inbox(self.cfg)
+        self.clock = clock
+        self.inbox = Inbox(self.cfg) if clock is None else Inbox(self.cfg, clock_ns=clock.time_ns, clock=clock)
         self.driver = IdealHandDriver(self.p)
         self.events: list[Event] = []
         self.commands: list[Command] = []
@@ -148,6 +152,8 @@ class Loop:
 
     def __exit__(self, *exc):
         self.stop.set()
+        with self.inbox.cond:
+            self.inbox.cond.notify_all()  # a loop on a ManualClock waits until told
         self.thread.join(5)
         assert not self.thread.is_alive()
 
@@ -156,41 +162,140 @@ class Loop:
             self.got_command.clear()
             self.inbox.put(sample("r"))
             self.inbox.put(target(angle=np.full(25, angle)))
-            assert self.got_command.wait(2.0)
+            if self.clock is not None:  # the loop has stepped once it waits again, no time passed
+                self.clock.settle()
+                assert self.got_command.is_set()
+            else:
+                assert self.got_command.wait(10.0)
+
+    def settle(self):
+        self.clock.settle()
+        return self.clock()
+
+    def step_to(self, t_s):
+        """Advance to t_s through every deadline the loop waits for before it, settling at each."""
+        self.clock.settle()
+        while (d := self.clock.next_deadline()) is not None and d < t_s:
+            self.clock.advance_to(d)
+            self.clock.settle()
+        self.clock.advance_to(t_s)
+        self.clock.settle()
 
 
-def test_watchdog_safe_state_within_two_periods():
-    with Loop(rate_hz=50.0) as loop:
-        loop.feed(5)
-        assert not loop.driver.in_safe_state
-        loop.driver.safe_applied.clear()
-        t_last = time.time_ns()  # the stream stops here
-        assert loop.driver.safe_applied.wait(2.0)
-        dt_s = (loop.driver.safe_times_ns[-1] - t_last) / 1e9
-        assert dt_s <= 2 * loop.cfg.period_s, f"safe state after {dt_s * 1e3:.1f} ms"
-        t_end = time.monotonic() + 2.0  # go_safe emits the event just after driver.safe(): wait for it, bounded
-        while not any(e.kind == "watchdog" for e in loop.events) and time.monotonic() < t_end:
-            time.sleep(0.002)
-        assert any(e.kind == "watchdog" for e in loop.events)
+def record_safe(loop):
+    """The loop's clock at every driver.safe() from now on."""
+    times, safe = [], loop.driver.safe
+
+    def recorded():
+        times.append(loop.clock())
+        safe()
+    loop.driver.safe = recorded
+    return times
+
+
+def test_watchdog_safe_state_at_exactly_its_deadline():
+    """On a ManualClock: the safe state lands at the last input's arrival + watchdog_periods periods, not a
+    microsecond before, with the watchdog event; stale time does not resume the hand, fresh data does."""
+    loop = Loop(rate_hz=50.0, clock=ManualClock())
+    safe_at = record_safe(loop)
+    with loop:
+        per = loop.cfg.period_s
+        for _ in range(5):
+            loop.feed(1)
+            loop.step_to(loop.clock() + 0.5 * per)
+        assert not loop.driver.in_safe_state and len(loop.commands) == 5
+        t_last = loop.clock()
+        loop.feed(1)  # the stream stops here
+        deadline = t_last + loop.cfg.watchdog_periods * per
+        assert deadline - t_last <= 2 * per
+        safe_at.clear()
+        loop.step_to(deadline - 1e-6)
+        assert not loop.driver.in_safe_state and not safe_at
+        assert not any(e.kind == "watchdog" for e in loop.events)
+        loop.clock.advance_to(deadline)
+        loop.settle()
+        assert safe_at == [deadline] and loop.driver.in_safe_state
+        assert [e.labels["reason"] for e in loop.events if e.kind == "watchdog"] == ["inputs older than 30 ms"]
         np.testing.assert_array_equal(loop.driver.position, loop.p.open_position)
-        # stale data does not resume; fresh data does
         n = len(loop.commands)
-        loop.feed(1)
+        loop.step_to(deadline + 10 * per)  # time alone: still safe, no command
+        assert len(loop.commands) == n and loop.driver.in_safe_state and safe_at == [deadline]
+        loop.feed(1)  # fresh data resumes at once
         assert len(loop.commands) == n + 1 and not loop.driver.in_safe_state
 
 
-def test_estop_stops_at_once_and_latches():
+def test_watchdog_trips_on_the_real_clock():
+    """The same loop on real time (sanity bound only: the exact timing is the ManualClock test's)."""
+    with Loop(rate_hz=50.0) as loop:
+        loop.feed(3)
+        loop.driver.safe_applied.clear()
+        t_last = time.time_ns()
+        assert loop.driver.safe_applied.wait(10.0)
+        assert (loop.driver.safe_times_ns[-1] - t_last) / 1e9 < 5.0
+        t_end = time.monotonic() + 10.0  # go_safe emits the event just after driver.safe(): wait for it, bounded
+        while not any(e.kind == "watchdog" for e in loop.events) and time.monotonic() < t_end:
+            time.sleep(0.002)
+        assert any(e.kind == "watchdog" for e in loop.events)
+
+
+def test_a_late_wake_lets_both_inputs_in_before_the_watchdog_judges():
+    """The loop woke 10 ms after the stale deadline (not scheduled): the sample and the target that arrive in
+    the next quarter period are stepped, no safe state; without them it trips a quarter period later."""
+    loop = Loop(rate_hz=50.0, clock=ManualClock())
+    safe_at = record_safe(loop)
+    with loop:
+        per, stale_s = loop.cfg.period_s, loop.cfg.watchdog_periods * loop.cfg.period_s
+        loop.feed(1)
+        safe_at.clear()
+        t_in = loop.clock()
+        loop.clock.advance_to(t_in + stale_s + 0.010)  # one late wake, past the deadline by > OVERSLEEP_S
+        loop.settle()
+        loop.inbox.put(sample("r"))  # the sample first: alone it does not end the grace
+        loop.settle()
+        assert not safe_at
+        loop.inbox.put(target(angle=np.full(25, 0.2)))
+        loop.settle()
+        assert not safe_at and len(loop.commands) == 2 and not loop.driver.in_safe_state
+        t_in = loop.clock()
+        loop.clock.advance_to(t_in + stale_s + 0.010)
+        loop.settle()
+        t_late = loop.clock()
+        loop.step_to(t_late + 0.25 * per - 1e-6)
+        assert not safe_at
+        loop.clock.advance_to(t_late + 0.25 * per)
+        loop.settle()
+        assert safe_at == [t_late + 0.25 * per]
+
+
+def test_estop_applies_the_safe_state_with_no_time_passing_and_latches():
+    loop = Loop(rate_hz=20.0, clock=ManualClock())
+    safe_at = record_safe(loop)
+    with loop:
+        loop.feed(3)
+        safe_at.clear()
+        t0 = loop.clock()
+        loop.inbox.trigger_estop("test")
+        loop.settle()
+        assert safe_at == [t0] and loop.driver.in_safe_state  # at once: no time passed on the loop's clock
+        n = len(loop.commands)
+        loop.step_to(t0 + 0.5 * loop.cfg.period_s)
+        loop.inbox.put(sample("r"))
+        loop.inbox.put(target())
+        loop.step_to(t0 + 10 * loop.cfg.period_s)
+        assert len(loop.commands) == n and safe_at == [t0]  # latched: nothing moves after an estop
+    assert [e.labels["reason"] for e in loop.events if e.kind == "estop"] == ["test"]
+
+
+def test_estop_on_the_real_clock():
     with Loop(rate_hz=20.0) as loop:
         loop.feed(3)
         loop.driver.safe_applied.clear()
-        t0 = time.monotonic()
         loop.inbox.trigger_estop("test")
-        assert loop.driver.safe_applied.wait(2.0)
-        assert time.monotonic() - t0 < loop.cfg.period_s
+        assert loop.driver.safe_applied.wait(10.0)
         loop.got_command.clear()
         loop.inbox.put(sample("r"))
         loop.inbox.put(target())
-        assert not loop.got_command.wait(0.2)  # latched: nothing moves after an estop
+        assert not loop.got_command.wait(0.2)  # latched
     assert any(e.kind == "estop" for e in loop.events)
 
 
@@ -220,27 +325,89 @@ def test_targets_from_a_served_checkpoint_are_accepted_by_model_family():
     assert model_family("evil-0123") == "evil-0123"  # not a weights hash: no family to strip
 
 
-def test_a_target_that_beats_its_own_glove_sample_is_stepped_with_that_sample():
+@pytest.mark.parametrize("sample_comes", [True, False])
+def test_a_target_that_beats_its_own_glove_sample_is_stepped_with_that_sample(sample_comes):
     """The target of glove sample k can reach the controller before sample k itself (it went through an
-    inference host, the sample straight): stepping it with sample k-1 would add k-1 -> k's motion once more."""
-    with Loop(rate_hz=10.0) as loop:
-        period_ns = int(loop.cfg.period_s * 1e9)
+    inference host, the sample straight): stepping it with sample k-1 would add k-1 -> k's motion once more.
+    On a ManualClock: the target waits for its sample a quarter period at most, then steps with k-1."""
+    loop = Loop(rate_hz=10.0, clock=ManualClock())
+    with loop:
+        per = loop.cfg.period_s
+        period_ns = int(per * 1e9)
         s0, s1 = sample("r", angle=np.zeros(25)), sample("r", angle=np.full(25, 0.1))
         s0.t_capture_ns, s1.t_capture_ns = 10 * period_ns, 11 * period_ns
         t1 = target(angle=np.full(25, 0.12))
         t1.t_capture_ns = s1.t_capture_ns
         loop.inbox.put(s0)
         loop.inbox.put(t1)  # ahead of its sample
-        time.sleep(0.003)
-        loop.inbox.put(s1)
-        assert loop.got_command.wait(2.0)
-    want = {}
-    for name, s in (("own sample", s1), ("sample before", s0)):
-        ref = HandController(loop.p, loop.cfg, driver_measures_force=False)
-        ref.reset_to(loop.p.open_position)
-        want[name] = ref.step(t1, s, None)[0]
-    assert not np.allclose(want["own sample"], want["sample before"])
-    np.testing.assert_allclose(loop.commands[0].setpoint, want["own sample"])
+        t_put = loop.settle()
+        loop.step_to(t_put + 0.25 * per - 1e-6)
+        assert not loop.commands  # held for its sample
+        if sample_comes:
+            loop.inbox.put(s1)
+            loop.settle()
+        else:
+            loop.clock.advance_to(t_put + 0.25 * per)
+            loop.settle()
+        assert len(loop.commands) == 1
+    ref = HandController(loop.p, loop.cfg, driver_measures_force=False)
+    ref.reset_to(loop.p.open_position)
+    want = ref.step(t1, s1 if sample_comes else s0, None)[0]
+    other = HandController(loop.p, loop.cfg, driver_measures_force=False)
+    other.reset_to(loop.p.open_position)
+    assert not np.allclose(want, other.step(t1, s0 if sample_comes else s1, None)[0])
+    np.testing.assert_allclose(loop.commands[0].setpoint, want)
+
+
+@pytest.mark.parametrize("followed_late", [True, False])
+def test_failover_to_the_standby_source_after_exactly_the_grace(followed_late):
+    """Two inference hosts: the followed one ('a') misses glove sample 1; the standby's ('b') target for it wins
+    exactly failover_grace_s after it arrived, not a microsecond before; if 'a' delivers within the grace, 'a'
+    stays followed and 'b''s target is never stepped."""
+    clk = ManualClock()
+    loop = Loop(rate_hz=10.0, clock=clk)
+    ks, kt = "glh/r/glove/sample", "glh/r/target"
+    per, grace = loop.cfg.period_s, loop.cfg.failover_grace_s
+
+    def glove(k):
+        g = sample("r", angle=np.full(25, 0.05 * k))
+        g.seq, g.t_capture_ns = k, clk.time_ns()
+        assert loop.inbox.offer(ks, codec.encode(g), GloveSample, "glove")
+        return g
+
+    def tgt(k, g, src, angle):
+        x = target(angle=np.full(25, angle))
+        x.seq, x.t_capture_ns = k, g.t_capture_ns
+        return loop.inbox.offer(kt, codec.encode(x), Target, src)
+
+    with loop:
+        g0 = glove(0)
+        assert tgt(0, g0, "a", 0.1) and not tgt(0, g0, "b", 0.1)  # 'a' came first: followed
+        loop.settle()
+        assert len(loop.commands) == 1
+        loop.step_to(clk() + per)
+        g1 = glove(1)
+        assert not tgt(1, g1, "b", 0.3)  # the standby's target for sample 1: pending
+        t_b = loop.settle()
+        loop.step_to(t_b + grace - 1e-6)
+        assert len(loop.commands) == 1 and loop.inbox.followed == "a" and not loop.inbox.switches
+        if followed_late:
+            loop.clock.advance_to(t_b + grace)
+            loop.settle()
+            assert loop.inbox.followed == "b" and loop.inbox.switches == [(t_b + grace, "a", "b")]
+        else:
+            assert tgt(1, g1, "a", 0.2)
+            loop.settle()
+            loop.step_to(t_b + grace + per)
+            assert loop.inbox.followed == "a" and not loop.inbox.switches and loop.inbox.pending is None
+        assert len(loop.commands) == 2 and loop.commands[1].t_capture_ns == g1.t_capture_ns
+    ref = HandController(loop.p, loop.cfg, driver_measures_force=False)
+    ref.reset_to(loop.p.open_position)
+    ref.step(Target("r", 0, 0, 0, "tk-stgn", np.full((2, 25), 0.1, np.float32), np.zeros((2, 25), np.float32),
+                    0.0), g0, None)
+    want = ref.step(Target("r", 1, 0, 0, "tk-stgn", np.full((2, 25), 0.3 if followed_late else 0.2, np.float32),
+                           np.zeros((2, 25), np.float32), 0.0), g1, None)[0]
+    np.testing.assert_allclose(loop.commands[1].setpoint, want)
 
 
 def test_only_valid_input_from_the_followed_sources_moves_the_watchdog():
