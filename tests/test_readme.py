@@ -33,6 +33,10 @@ SCALE = {
     ("bench", "--objects"): "carambola",
 }
 BENCH_EXTRA = ["--attempts", "1", "--max-attempts", "1", "--jobs", "1", "--no-progress"]
+# The simulated Inspire hand answers from a thread of the hand's own process: on a loaded machine that thread can
+# miss the real hand's 25 ms reply window (a driver error, exit 3). The tour is not about reply timing (the fault
+# tests are): give the simulator 0.5 s.
+HAND_EXTRA = ["--timeout", "0.5"]
 
 
 def tour() -> list[tuple[list[str], bool]]:
@@ -67,6 +71,8 @@ def scaled(argv: list[str]) -> list[str]:
             argv[i + 1] = SCALE[(argv[0], a)]
     if argv[0] == "bench":
         argv += BENCH_EXTRA
+    if argv[0] == "hand" and "sim://inspire" in argv:
+        argv += HAND_EXTRA
     return argv
 
 
@@ -105,6 +111,12 @@ class Background:
         assert ok and any(needle in line for line in self.lines), \
             f"glh {self.argv[0]}: no {needle!r} within {timeout} s:\n{self.text()[-2000:]}"
 
+    def wait_until(self, pred, timeout: float, what: str) -> None:
+        """Until pred(all output so far) holds (or the process ended), at most timeout s."""
+        with self.changed:
+            ok = self.changed.wait_for(lambda: pred("".join(self.lines)) or self.p.poll() is not None, timeout)
+        assert ok and pred(self.text()), f"glh {self.argv[0]}: no {what} within {timeout} s:\n{self.text()[-2000:]}"
+
     def text(self) -> str:
         with self.changed:
             return "".join(self.lines)
@@ -141,11 +153,18 @@ def test_the_readme_tour_runs_in_order(tmp_path):
                 background[argv[0]] = b = Background(argv, tmp_path)
                 b.wait_for("recording" if argv[0] == "record" else "listening", 60)
             else:
-                run(argv, tmp_path, 120)
+                glove_text = run(argv, tmp_path, 120)
+        # every sample the glove published is recorded, from seq 0 (how many it publishes in its 6 s depends on the
+        # machine's load: a late tick is skipped, not sent twice); the recorder gets the last ones before Ctrl-C
+        sent = re.search(r"glh glove: published (\d+) samples, (\d+) messages", glove_text)
+        assert sent and int(sent[1]) >= 15, glove_text[-2000:]  # >= 1 s of its 15 Hz
+        n_sent, m_sent = int(sent[1]), int(sent[2])
+        background["record"].wait_until(lambda text: max(map(int, re.findall(r"total=(\d+)", text)), default=0)
+                                        >= m_sent, 60, f"total >= {m_sent}")
         background.pop("record").interrupt()
         rec = Recording(demos)
-        samples = list(rec.messages("glh/demo/glove/sample"))
-        assert len(samples) >= 85, f"the recording holds {len(samples)} glove samples of ~90 sent"
+        seqs = [m.seq for _k, _t, m in rec.messages("glh/demo/glove/sample")]
+        assert seqs == list(range(n_sent)), f"the recording holds {len(seqs)} glove samples of {n_sent} sent"
         n_before = len(rec.episodes())
         assert n_before >= 1
 

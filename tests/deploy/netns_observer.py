@@ -33,7 +33,7 @@ def observe(conf: str, rig: str, out: str) -> None:
         elif key.endswith("/command"):
             try:
                 m = codec.decode(b, key)
-                rec |= {"safe": bool(m.safe), "sp": [float(x) for x in m.setpoint]}
+                rec |= {"safe": bool(m.safe), "sp": [float(x) for x in m.setpoint], "reason": m.reason}
             except Exception as e:  # noqa: BLE001
                 rec["bad"] = str(e)
         with lock:

@@ -366,6 +366,7 @@ def test_failover_to_the_standby_source_after_exactly_the_grace(followed_late):
     stays followed and 'b''s target is never stepped."""
     clk = ManualClock()
     loop = Loop(rate_hz=10.0, clock=clk)
+    safe_at = record_safe(loop)
     ks, kt = "glh/r/glove/sample", "glh/r/target"
     per, grace = loop.cfg.period_s, loop.cfg.failover_grace_s
 
@@ -382,6 +383,8 @@ def test_failover_to_the_standby_source_after_exactly_the_grace(followed_late):
 
     with loop:
         g0 = glove(0)
+        loop.settle()
+        safe_at.clear()  # the start's
         assert tgt(0, g0, "a", 0.1) and not tgt(0, g0, "b", 0.1)  # 'a' came first: followed
         loop.settle()
         assert len(loop.commands) == 1
@@ -401,6 +404,7 @@ def test_failover_to_the_standby_source_after_exactly_the_grace(followed_late):
             loop.step_to(t_b + grace + per)
             assert loop.inbox.followed == "a" and not loop.inbox.switches and loop.inbox.pending is None
         assert len(loop.commands) == 2 and loop.commands[1].t_capture_ns == g1.t_capture_ns
+        assert not safe_at  # no safe state on the way
     ref = HandController(loop.p, loop.cfg, driver_measures_force=False)
     ref.reset_to(loop.p.open_position)
     ref.step(Target("r", 0, 0, 0, "tk-stgn", np.full((2, 25), 0.1, np.float32), np.zeros((2, 25), np.float32),

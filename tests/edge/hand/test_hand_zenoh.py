@@ -10,7 +10,7 @@ from edge.hand.ideal import IdealHandDriver
 from edge.hand.profile import load_profile
 from edge.hand.service import HandConfig, run
 from protocol import codec, keys
-from protocol.messages import Command, GloveSample, HandState, Target
+from protocol.messages import Command, Event, GloveSample, HandState, Target
 from protocol.zenoh_args import open_session, zenoh_args
 from tests.helpers import free_port, glh, stop, unique_rig
 
@@ -29,6 +29,7 @@ def test_targets_to_commands_and_watchdog_over_zenoh():
                                                             halt, driver)))
     commands: list[Command] = []
     states: list[HandState] = []
+    events: list[Event] = []
     got = threading.Event()
     with open_session(zenoh_args(connect=[endpoint], no_multicast=True)) as s:
         def on_cmd(sample):
@@ -39,6 +40,8 @@ def test_targets_to_commands_and_watchdog_over_zenoh():
         s.declare_subscriber(keys.command(rig), on_cmd)
         s.declare_subscriber(keys.hand_state(rig), lambda x: states.append(
             codec.decode(x.payload.to_bytes(), str(x.key_expr))))
+        s.declare_subscriber(keys.event(rig), lambda x: events.append(codec.decode(x.payload.to_bytes(),
+                                                                                   str(x.key_expr))))
         t.start()
         pub_s, pub_t = s.declare_publisher(keys.glove_sample(rig)), s.declare_publisher(keys.target(rig))
         alive = s.liveliness().declare_subscriber(keys.alive(rig, "hand"), history=True)
@@ -55,22 +58,25 @@ def test_targets_to_commands_and_watchdog_over_zenoh():
             seq += 1
             got.wait(0.05)
         assert got.is_set(), "no command came back"
-        # a malformed target and one from an unknown model never reach the driver
-        n_sent = len(driver.history)
+        # a malformed target and one from an unknown model never reach the driver: no command descends from
+        # them (targets still in flight may command; they were all captured before t_bad)
+        t_bad = time.time_ns()
         pub_t.put(b"\x00garbage")
-        pub_t.put(codec.encode(Target(rig, seq, time.time_ns(), 0, "mystery", z, z, 0.0)))
-        # the stream stops: the safe state within 2 control periods
-        driver.safe_applied.clear()
-        t_stop = time.time_ns()
-        assert driver.safe_applied.wait(5.0)
-        dt = (driver.safe_times_ns[-1] - t_stop) / 1e9
-        assert dt <= 2 * cfg.controller.period_s, f"{dt * 1e3:.1f} ms"
-        assert len(driver.history) == n_sent + 1  # only the safe command
+        pub_t.put(codec.encode(Target(rig, seq, t_bad, 0, "mystery", z + 0.4, z, 0.0)))
+        # the stream stops: the watchdog applies the safe state (its exact timing, 1.5 periods, is asserted on a
+        # ManualClock in test_controller; here a sanity bound only, the machine may be loaded)
+        t_end = time.monotonic() + 30
+        while not (driver.in_safe_state and any(e.kind == "watchdog" for e in events)) and time.monotonic() < t_end:
+            time.sleep(0.005)
+        assert driver.in_safe_state and any(e.kind == "watchdog" for e in events), "no watchdog safe state"
+        assert (driver.safe_times_ns[-1] - t_bad) / 1e9 < 10.0
+        np.testing.assert_array_equal(driver.history[-1][1], p.open_position)  # the safe state: open
         halt.set()
         t.join(10)
     assert not t.is_alive()
     r = result["r"]
     assert r.dropped.get("malformed", 0) >= 1 and r.dropped.get("unknown model", 0) == 1
+    assert commands and all(c.t_capture_ns < t_bad for c in commands)  # none from the mystery target
     c = commands[0]
     assert c.actuator_names == p.actuator_names and c.t_capture_ns > 0 and c.t_command_ns >= c.t_capture_ns
     assert (c.setpoint < p.open_position).all()  # flexion targets close the hand
