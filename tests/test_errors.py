@@ -89,6 +89,8 @@ CASES = [
         "glove --source synthetic --duration 1 " + " ".join(ZENOH), "sim demos --objects bottleS --grasps 1 --out {tmp}/d",
         "bench grasp --approach admittance --objects bottleS --attempts 1 --out {tmp}/g",
         "train --data {demos} --epochs 1 --out {tmp}/x.pt", "up --duration 1 --port 0 --out {tmp}/r")),
+    case("sim-world-episodes-zero", "sim world --episodes 0 " + " ".join(ZENOH), "--episodes 0"),
+    case("sim-world-episode-length-negative", "sim world --episode-s -1 " + " ".join(ZENOH), "--episode-s -1"),
     case("calibrate-baud-zero", "calibrate tactile --port loop:// --weights 50g --out {tmp}/c.toml --baud 0", "--baud 0"),
     case("glove-tactile-baud-zero", "glove --source tactile --tactile-port loop:// --tactile-baud 0 --duration 1 "
          + " ".join(ZENOH), "--tactile-baud 0"),

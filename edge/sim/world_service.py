@@ -286,6 +286,10 @@ def add_arguments(s: argparse.ArgumentParser) -> None:
 def config_from_args(a: argparse.Namespace, objects: list[str]) -> WorldConfig:
     if a.rate <= 0:
         raise SystemExit("glh sim world: --rate must be > 0")
+    if a.episodes is not None and a.episodes < 1:
+        raise SystemExit(f"glh sim world: --episodes {a.episodes}: use 1 or more (default: one per object)")
+    if not a.episode_s > 0:
+        raise SystemExit(f"glh sim world: --episode-s {a.episode_s:g}: must be positive")
     return WorldConfig(rig=a.rig, profile=a.profile, skeleton=a.skeleton, objects=objects, episodes=a.episodes,
                        episode_s=a.episode_s, rate_hz=a.rate, lockstep=a.lockstep, command_timeout_s=a.command_timeout,
                        start_timeout_s=a.start_timeout, raw=not a.no_raw, seed=a.seed,
