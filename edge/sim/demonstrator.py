@@ -14,7 +14,7 @@ the phases of the paper and of edge.glove.synthetic:
 
 The grip force is what the object needs, not more: total finger normal force
 F = 3·m·g/μ + 2 N (a safety factor of 3 on the friction the object's material
-gives; clipped to 3..14 N), split index 30 %, middle 30 %, ring 22 %, pinky
+gives; clipped to 3..14 N; x LOW_SIDE_GRIP for low side grasps), split index 30 %, middle 30 %, ring 22 %, pinky
 18 %, and the thumb opposes with 0.6·F. Attempts vary like a person's:
 closing speed ±10 %, final posture ±5 %, force ±10 %, wrist ±0.05 rad about straight.
 """
@@ -43,6 +43,10 @@ FORCE_FILTER_S = 0.02
 #: the wrist's flexion, drawn per attempt, about the straight wrist: a wrist flexed 0.05-0.1 rad toward the
 #: object moves the metacarpals ~8 mm into it, past the 4 mm approach gap, and knocked light tall objects over
 WRIST_RANGE_RAD = (-0.05, 0.05)
+#: grip force factor of a low side grasp (world.SimWorld.low_side_grasp = 1: grasped at 45 mm or lower, as
+#: citrus, peach, psyduck): held only by the band around the equator, it slid out at the nominal force
+#: (citrus 0/15; x2.5: 6/6)
+LOW_SIDE_GRIP = 2.5
 TOPDOWN_THUMB_OPEN = 0.3  # rad, thumb flexion while it swings into opposition over the table
 #: (open, fist) joint angles per joint kind and grasp mode; thumb abduction is held once opposed
 FIST = {
@@ -148,7 +152,9 @@ class ScriptedDemonstrator:
         self.v = variation or Variation()
         obj = world.obj
         mu = float(world.model.geom_friction[self._object_geom()][0])
-        self.finger_force_n = float(np.clip(3.0 * obj.mass_kg * G / mu + 2.0, 3.0, 14.0)) * self.v.force
+        # a low side grasp (scooped, the fingers partly above the equator) squeezes harder: LOW_SIDE_GRIP
+        grip = 1.0 + (LOW_SIDE_GRIP - 1.0) * world.low_side_grasp
+        self.finger_force_n = float(np.clip(3.0 * obj.mass_kg * G / mu + 2.0, 3.0, 14.0)) * self.v.force * grip
         self.target_n = {f: self.finger_force_n * s for f, s in FORCE_SHARE.items()}
         self.target_n["Thumb"] = self.finger_force_n * THUMB_SHARE
         n = len(HAND_JOINTS)

@@ -46,6 +46,8 @@ RETRACT_M = 0.06  # how far back the hand waits before the approach
 #: the hand's lowest point stays this far above the table at the grasp pose (side grasps of low objects:
 #: citrus, peach, psyduck had the pinky side of the palm 4-9 mm *into* the table, 84 N from the table on the pads)
 TABLE_CLEARANCE_M = 0.005
+SIDE_TILT_LOW_RAD = -0.45  # side grasps of low objects: the palm faces slightly up (see side_tilt_rad)
+SIDE_TILT_HEIGHT_M = (0.045, 0.055)
 LIFT_M = 0.10  # the lift of paper §IV ("to a specified height")
 #: the glove's pads read up to this force and saturate there (N). Paper §III-A: "The tactile pads on the
 #: array are capable of a maximum positive pressure of approximately 20 N". Per glove: SimWorld(pad_range_n=)
@@ -54,6 +56,22 @@ LIFT_M = 0.10  # the lift of paper §IV ("to a specified height")
 PAD_RANGE_N = 20.0
 _BAD_WARNINGS = [int(mujoco.mjtWarning.mjWARN_BADQPOS), int(mujoco.mjtWarning.mjWARN_BADQVEL),
                  int(mujoco.mjtWarning.mjWARN_BADQACC)]
+
+
+def side_tilt_rad(grasp_height_m: float) -> float:
+    """The nominal pitch (rad, about the finger axis) of a side grasp at this height: 0 for objects grasped
+    at 55 mm or higher, SIDE_TILT_LOW_RAD at 45 mm and lower, a smoothstep between. A low object's grasp
+    pose is raised clear of the table, which leaves the upper fingers above its equator pressing it down
+    (peach 3/15, psyduck 0/15 held); tilting the palm to face slightly up, the pinky side under the
+    object, lets palm and lower fingers carry it on the lift, as a person scoops a ball off a table."""
+    return SIDE_TILT_LOW_RAD * low_side_ramp(grasp_height_m)
+
+
+def low_side_ramp(grasp_height_m: float) -> float:
+    """0 (a side grasp at 55 mm or higher) .. 1 (45 mm or lower): a smoothstep over SIDE_TILT_HEIGHT_M."""
+    lo, hi = SIDE_TILT_HEIGHT_M
+    x = min(max((hi - grasp_height_m) / (hi - lo), 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
 
 
 def topdown_blend(radius_m: float) -> float:
@@ -131,6 +149,7 @@ class SimWorld:
         self.grasp_rot = np.eye(3)
         self.retract_m = 0.0
         self.lift_m = 0.0
+        self.low_side_grasp = 0.0  # 0..1: how much this is a low side grasp (reset(); low_side_ramp)
 
     # ---- set-up ---------------------------------------------------------------------
     @property
@@ -178,9 +197,13 @@ class SimWorld:
         # the grasp pose: the object's centre (side: at a comfortable height) in the hand's grasp spot
         r_hand = hand_rotation(o.grasp_mode, self.skeleton.side)
         if o.grasp_mode == "side":
-            r_hand = rot(r_hand[:, 1], pl.pitch_rad) @ r_hand  # pitch about the finger axis
             grasp_height = min(half, 0.07) if o.shape != "spheroidal" else half
+            # pitch about the finger axis (randomised), plus the scoop of low objects (side_tilt_rad)
+            mirror = 1.0 if self.skeleton.side == "right" else -1.0  # the left hand's axes are mirrored
+            r_hand = rot(r_hand[:, 1], pl.pitch_rad + mirror * side_tilt_rad(grasp_height)) @ r_hand
+            self.low_side_grasp = low_side_ramp(grasp_height)
         else:
+            self.low_side_grasp = 0.0
             r_hand = rot(r_hand[:, 2], pl.roll_rad) @ rot(r_hand[:, 0], pl.pitch_rad) @ r_hand
             grasp_height = 2 * half - (o.diameter_m / 2)  # sphere-like top centred in the hand
             grasp_height = max(grasp_height, half)
