@@ -111,6 +111,8 @@ CASES = [
       for cmd, argv in (("glove", "glove --source synthetic --duration 1"),
                         ("record", "record --out {tmp}/r --duration 1"))),
     case("deploy-certs-out-unwritable", "deploy certs --out /proc/nope", "/proc/nope", "--out"),
+    case("hand-id-out-of-range", "hand --rig demo --profile inspire-right --driver inspire --port sim://inspire "
+         "--hand-id 999 --duration 1 " + " ".join(ZENOH), "--hand-id 999"),
     case("view-save-unwritable", f"view {{demos}} --save {UNWRITABLE}.rrd", "--save", f"{UNWRITABLE}.rrd"),
     case("glove-replay-missing", "glove --source replay --from {tmp}/none.mcap --duration 1 " + " ".join(ZENOH),
          "--from", "{tmp}/none.mcap"),
