@@ -122,7 +122,7 @@ class TokenView:
             if not isinstance(d, dict):
                 continue
             answered = True
-            ids = [*(d.get("clients") or []), *(d.get("peers") or [])]
+            ids = [z for f in ("clients", "peers") if isinstance(d.get(f), list) for z in d[f]]
             found.setdefault(parts[5], set()).update(str(z) for z in ids if isinstance(z, str))
         if answered or self._router_present():
             self._view = {r: frozenset(z) for r, z in found.items()}

@@ -60,7 +60,10 @@ def token_holders(session, rig: str, timeout_s: float = 1.0) -> set[str]:
             d = json.loads(ok.payload.to_bytes())
         except ValueError:
             continue
-        holders.update(str(z) for z in (d.get("clients") or []) + (d.get("peers") or []))
+        if not isinstance(d, dict):  # every field of a reply is untrusted, its type too
+            continue
+        ids = [z for f in ("clients", "peers") if isinstance(d.get(f), list) for z in d[f]]
+        holders.update(z for z in ids if isinstance(z, str))
     return holders
 
 
