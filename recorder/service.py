@@ -48,13 +48,16 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from protocol import keys
 from protocol.errors import ConfigError
 from protocol.ratelog import RateLimitedLog
 from protocol.statusline import StatusLine
 from recorder.writer import OTHER, RecorderError, SessionWriter, WriterStats, check_header
+
+if TYPE_CHECKING:
+    import zenoh
 
 #: bookkeeping bytes counted per queued message on top of its payload (tuple, bytes object, timestamp)
 ENTRY_OVERHEAD = 200
@@ -139,7 +142,7 @@ class Inbox:
 
     def __init__(self, max_bytes: int, warn: RateLimitedLog | None = None):
         self.max_bytes, self.soft_bytes = max_bytes, max_bytes // 2
-        self._q: deque[tuple[str, bytes, int, object]] = deque()
+        self._q: deque[tuple[str, bytes, int, zenoh.Timestamp | None]] = deque()
         self._cond = threading.Condition(threading.Lock())
         self.bytes = 0
         self.peak_bytes = 0
@@ -153,7 +156,7 @@ class Inbox:
     def __len__(self) -> int:
         return len(self._q)
 
-    def put(self, key: str, payload: bytes, t_ns: int, ts: object, reliable: bool) -> bool:
+    def put(self, key: str, payload: bytes, t_ns: int, ts: zenoh.Timestamp | None, reliable: bool) -> bool:
         """Queue one sample, or shed it (-> False) when over half the bound and it is not reliable and valid."""
         cost = len(payload) + ENTRY_OVERHEAD
         if self.bytes + cost > self.soft_bytes:  # unlocked read: approximate is fine for a threshold
@@ -199,10 +202,10 @@ class Inbox:
         """The writer is behind: more than a quarter of the bound is queued."""
         return self.bytes > self.max_bytes // 4
 
-    def pop(self, n: int) -> list[tuple[str, bytes, int, object]]:
+    def pop(self, n: int) -> list[tuple[str, bytes, int, zenoh.Timestamp | None]]:
         """Up to n queued samples, oldest first."""
         with self._cond:
-            out: list[tuple[str, bytes, int, object]] = []
+            out: list[tuple[str, bytes, int, zenoh.Timestamp | None]] = []
             q = self._q
             while q and len(out) < n:
                 item = q.popleft()
@@ -232,7 +235,7 @@ class _Session:
         self.t_opened = 0.0
         self._open(None)
 
-    def _open(self, previous: SessionWriter | None) -> None:
+    def _open(self, previous: SessionWriter | None) -> SessionWriter:
         path = self.cfg.out_dir / f"{self.prefix}-{self.stamp}-{self.part:03d}.mcap"
         meta = {"keys": self.cfg.keys, "part": str(self.part), "session": f"{self.prefix}-{self.stamp}",
                 **({"rig": self.cfg.rig} if self.cfg.rig else {}), **self.cfg.metadata}
@@ -242,6 +245,7 @@ class _Session:
         self.result.files.append(path)
         self.t_opened = time.monotonic()
         self.part += 1
+        return self.writer
 
     def write(self, key: str, payload: bytes, t_ns: int, source: str | None = None,
               shed_malformed: bool = False) -> bool:
@@ -258,10 +262,10 @@ class _Session:
         old = self.writer
         assert old is not None
         old.flush()
-        self._open(old)
+        new = self._open(old)
         self._account(old)
         old.close()
-        log.info("rotated: %s -> %s", old.path.name, self.writer.path.name)  # type: ignore[union-attr]
+        log.info("rotated: %s -> %s", old.path.name, new.path.name)
 
     def _account(self, w: SessionWriter) -> None:
         r, s = self.result, w.stats
@@ -337,7 +341,8 @@ def run(cfg: RecordConfig, zargs: argparse.Namespace, stop: threading.Event | No
                             cfg.max_messages and session.totals().messages >= cfg.max_messages):
                         break
                     if not drained:
-                        session.writer.maybe_flush()  # type: ignore[union-attr]
+                        if session.writer is not None:  # open until the loop ends
+                            session.writer.maybe_flush()
                         stop.wait(0.002)
             except RecorderError as e:  # the disk failed: stop writing, finalise what can be
                 failure = e
@@ -399,7 +404,7 @@ def _drain(inbox: Inbox, session: _Session, max_messages: int | None, everything
         batch = max(0, min(batch, max_messages - session.totals().messages))
     shed = everything or inbox.behind
     for key, payload, t_ns, ts in inbox.pop(batch):
-        source = None if ts is None else str(ts.get_id())  # type: ignore[attr-defined]
+        source = None if ts is None else str(ts.get_id())
         if not session.write(key, payload, t_ns, source, shed_malformed=shed):
             inbox.count_shed(key, "malformed message")
         n += 1
