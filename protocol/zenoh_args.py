@@ -74,6 +74,15 @@ def default_endpoint() -> str:
     return os.environ.get(ENDPOINT_ENV) or DEFAULT_ENDPOINT
 
 
+class _Opening:
+    """What open_session's worker thread hands over (under its lock)."""
+
+    def __init__(self) -> None:
+        self.session: zenoh.Session | None = None
+        self.error: BaseException | None = None
+        self.abandoned = False  # the caller gave up waiting: the worker closes a late session
+
+
 class Interrupted(KeyboardInterrupt):
     """The stop event (Ctrl-C / SIGTERM) fired while the session was still opening."""
 
@@ -186,19 +195,21 @@ def open_session(args: argparse.Namespace, router: bool = False, stop: threading
     stop = stop if stop is not None else shutdown.installed()
     log.debug("opening zenoh session: %s", conf)
     lock, done = threading.Lock(), threading.Event()
-    box: dict[str, object] = {}
+    box = _Opening()
 
     def worker() -> None:
+        s: zenoh.Session | None = None
+        error: BaseException | None = None
         try:
-            s: object = zenoh.open(conf)
+            s = zenoh.open(conf)
         except BaseException as e:  # noqa: BLE001 - handed to the waiting thread
-            s, box["error"] = None, e
+            error = e
         with lock:
-            abandoned = box.get("abandoned", False)
-            box["session"] = s
+            abandoned = box.abandoned
+            box.session, box.error = s, error
             done.set()
         if abandoned and s is not None:
-            s.close()  # type: ignore[attr-defined]
+            s.close()
 
     threading.Thread(target=worker, name="zenoh-open", daemon=True).start()
     t0 = time.monotonic()
@@ -208,7 +219,7 @@ def open_session(args: argparse.Namespace, router: bool = False, stop: threading
         if (stop is not None and stop.is_set()) or (timeout_s is not None and waited >= timeout_s):
             with lock:
                 if not done.is_set():
-                    box["abandoned"] = True
+                    box.abandoned = True
             if not done.is_set():
                 if stop is not None and stop.is_set():
                     raise Interrupted
@@ -218,15 +229,17 @@ def open_session(args: argparse.Namespace, router: bool = False, stop: threading
         if not noticed and waited >= WAIT_NOTICE_S:
             noticed = True
             log.warning("waiting for a Zenoh router at %s (Ctrl-C stops)", _endpoints(conf, "connect/endpoints"))
-    if "error" in box:
-        e = box["error"]
+    if box.error is not None:
+        e = box.error
         if isinstance(e, zenoh.ZError):
             raise SessionError(f"cannot open the Zenoh session (listen {_endpoints(conf, 'listen/endpoints')}; "
                                f"connect {_endpoints(conf, 'connect/endpoints')}): {zenoh_error_line(e)} "
                                f"(see --listen / --connect / --zenoh-config)") from None
-        raise e  # type: ignore[misc]
+        raise e
+    if box.session is None:  # no error, so the worker opened one
+        raise SessionError("the Zenoh session did not open")
     shutdown.started()
-    return box["session"]  # type: ignore[return-value]
+    return box.session
 
 
 def zenoh_args(mode: Mode = "peer", connect: list[str] | None = None, listen: list[str] | None = None,
