@@ -222,6 +222,7 @@ class Message:
                 return False
         return True
 
+    # equal by value (arrays included), so unhashable; typeshed declares __hash__ a method, not Optional
     __hash__ = None  # type: ignore[assignment]
 
 
