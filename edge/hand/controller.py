@@ -131,7 +131,8 @@ class Inbox:
     publisher) in `rejects`, with one rate-limited log line per reason, key and publisher per second.
     Targets of a source other than the followed one are counted ('standby' in `rejects`) and read at most
     once per STANDBY_READ_S each; with `require_source`, targets of unattributed sources are dropped unread.
-    `clock_ns` (wall clock, for the skew check) and `clock` (monotonic, arrival times) are injectable.
+    `clock_ns` (wall clock, for the skew check) and `clock` (monotonic, arrival times) are injectable; a
+    `protocol.clock.ManualClock` as `clock` also times control_loop's waits on `cond` (see `wait`).
     """
 
     def __init__(self, cfg: ControllerConfig, clock_ns: Callable[[], int] = time.time_ns,
