@@ -1,15 +1,17 @@
 """Hostile traffic against a running pipeline: glove -> infer -> hand -> record, every one a real `glh` process.
 
 A router (role configs, plain TCP on a free loopback port, timestamping on so every sample names its
-publisher), `glh record`, `glh infer` (the shipped checkpoint), `glh hand` (the Inspire profile on the in-memory ideal driver) and a
-synthetic `glh glove` run; once commands flow, a second `glh glove` on the same rig (left hand: its samples
-are told apart in the recording by their skeleton) and an attacker session that publishes 100k+ malformed
-messages join: random bytes, wrong types in every field, wrong schema and version, NaN/Inf, oversize,
-messages for another rig, seq going backwards, far-future capture times, on the rig's glove, target and
-event keys and on a rig of its own. Then: every service is alive, the hand never entered its safe state,
-the recording holds every sample of the legit glove and every target of the inference service with
-contiguous seq (one target per sample: no loss of ownership, no window reset), every command lies within
-the profile, and the services' counters add up to exactly what was sent.
+publisher), `glh record`, `glh infer` (the shipped checkpoint), `glh hand` (the Inspire profile on the
+in-memory ideal driver) and a synthetic `glh glove` run; once commands flow, a second `glh glove` on the
+same rig (left hand: its samples are told apart in the recording by their skeleton) and an attacker
+process that publishes 100k malformed messages join: random bytes, wrong types in every field, wrong
+schema and version, NaN/Inf, oversize, messages for another rig, seq going backwards, far-future capture
+times, on the rig's glove, target and event keys and on a rig of its own. Then: every service is alive,
+the hand's watchdog never fired from the flood's start to 1 s after its end, the recording holds every
+sample of the legit glove and every target of the inference service with contiguous seq (one target per
+sample: no loss of ownership, no window reset), every command lies within the profile, and the services'
+counters add up to exactly what was sent. GLH_HOSTILE_N and GLH_HOSTILE_RATE change the flood's size and
+rate (see RATE).
 """
 
 from __future__ import annotations
