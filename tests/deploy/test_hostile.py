@@ -30,6 +30,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
+import zenoh
 
 from deploy.procs import free_port, spawn_glh
 from deploy.zenoh_roles import role_config, write
@@ -39,7 +40,6 @@ from protocol.messages import Command, Event, GloveSample, Target
 from protocol.ownership import publisher_id
 from tests.helpers import unique_rig
 
-zenoh = pytest.importorskip("zenoh")
 pytestmark = pytest.mark.slow
 
 CHECKPOINT = "inference/models/tk-stgn-sim.pt"

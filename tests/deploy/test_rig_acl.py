@@ -5,12 +5,11 @@ import json
 import threading
 import time
 
-import pytest
+import zenoh
 
 from deploy import deploy_cli
 from tests.helpers import free_port, unique_rig
 
-zenoh = pytest.importorskip("zenoh")
 
 
 def _conf(path, **over) -> "zenoh.Config":

@@ -15,7 +15,6 @@ from deploy import deploy_cli
 from deploy.procs import GLH
 from deploy.safe_files import write_private
 
-pytest.importorskip("cryptography")
 ROLES_DIR = Path(deploy_cli.__file__).with_name("roles")
 
 

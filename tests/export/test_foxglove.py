@@ -140,7 +140,7 @@ def test_colour_scale_and_quaternion() -> None:
 
 @pytest.mark.slow
 def test_live_server_over_zenoh_and_websocket(tmp_path: Path) -> None:
-    websockets = pytest.importorskip("websockets")
+    import websockets
     import argparse
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"

@@ -69,7 +69,6 @@ def test_num_never_prints_nan() -> None:
 
 
 def test_idle_inference_status_has_no_nan() -> None:
-    pytest.importorskip("torch")
     from inference.serve import ServiceStats, WindowBank, status_line
 
     st = ServiceStats()

@@ -20,7 +20,6 @@ from tests.edge.hand.fault_harness import FAULTS, RATE_HZ, TEST_BUDGET_PERIODS, 
 from tests.helpers import free_port, glh, stop, unique_rig
 
 PERIOD = 1.0 / RATE_HZ
-pytest.importorskip("can")
 
 
 def _ruiyan(**kw):
