@@ -49,7 +49,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=default_jobs(), help="worker processes (default: the cores)")
     p.add_argument("--out", default=None, metavar="DIR", help="report directory (default: grasp-report/<preset>)")
     p.add_argument("--cache-dir", default=None, metavar="DIR",
-                   help="demonstrations and trained checkpoints (default: grasp-report/cache)")
+                   help="demonstrations and trained checkpoints, keyed by recipe, model config and code version "
+                        "(default: grasp-report/cache)")
+    p.add_argument("--no-cache", action="store_true",
+                   help="make the demonstrations and checkpoints again even if the cache has them")
     p.add_argument("--train-grasps", type=int, default=None, help="demonstrations per demonstrator and object (30)")
     p.add_argument("--train-epochs", type=int, default=None, help="training epochs (10)")
     p.add_argument("--select", type=int, default=5, help="successful attempts per object for the FEMs (S=5)")
@@ -178,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
                 else:
                     output_dir(cache, "--cache-dir")
                     ckpt[(c.approach, c.train_objects)] = str(P.ensure_checkpoint(
-                        c.approach, cache, c.train_objects, ts, args.jobs, not args.no_progress))
+                        c.approach, cache, c.train_objects, ts, args.jobs, not args.no_progress, args.no_cache))
         todo: list[AttemptSpec] = []
         for c in plan.cells:
             n = 0

@@ -9,8 +9,10 @@
 Training: `glh sim demos`-style scripted demonstrations (edge.sim.demos:
 both demonstrators, hand-18.5cm-right and hand-15.5cm-left) of the seen
 objects, the successful ones only, then inference.train.train per model.
-Checkpoints are cached by (model, objects, grasps, epochs, seed) in the cache
-directory, so presets that share a model train it once.
+Checkpoints are cached by (model, objects, grasps, epochs, seed, recipe, model
+config, code version: a digest of the simulator's and the model/training source)
+in the cache directory, so presets that share a model train it once and a code
+change retrains; `glh bench grasp --no-cache` rebuilds regardless.
 """
 
 from __future__ import annotations
@@ -140,15 +142,46 @@ class TrainSpec:
                 f"-aug{self.augment:g}")
 
 
+#: the source a cached artefact depends on: the simulator and catalogue for demonstrations, plus the model,
+#: dataset and training code for checkpoints (package-relative, hashed by content)
+DEMO_SOURCES: tuple[str, ...] = ("edge/sim", "edge/glove/skeleton.py", "edge/glove/skeletons", "edge/hand/profiles",
+                                 "protocol/objects.py", "protocol/topology.py")
+MODEL_SOURCES: tuple[str, ...] = ("inference/model.py", "inference/graph.py", "inference/dataset.py",
+                                  "inference/train.py")
+
+
+def code_digest(sources: tuple[str, ...]) -> str:
+    """12 hex digits of SHA-256 over the named source files (directories: every .py/.toml/.json in them,
+    sorted): a cached demonstration set or checkpoint is reused only by the code that made it."""
+    import hashlib
+
+    root = Path(__file__).resolve().parents[2]
+    h = hashlib.sha256()
+    for src in sources:
+        p = root / src
+        files = sorted(f for f in p.rglob("*") if f.suffix in (".py", ".toml", ".json")) if p.is_dir() else [p]
+        for f in files:
+            if f.is_file():
+                h.update(str(f.relative_to(root) if f.is_relative_to(root) else f.name).encode())
+                h.update(f.read_bytes())
+    return h.hexdigest()[:12]
+
+
 def demos_dir(cache: Path, objects: tuple[str, ...], ts: TrainSpec) -> Path:
-    return cache / f"demos-{'+'.join(objects)}-g{ts.grasps}-d{len(ts.demonstrators)}-s{ts.seed}"
+    return cache / (f"demos-{'+'.join(objects)}-g{ts.grasps}-d{len(ts.demonstrators)}-s{ts.seed}"
+                    f"-c{code_digest(DEMO_SOURCES)}")
 
 
-def ensure_demos(cache: Path, objects: tuple[str, ...], ts: TrainSpec, jobs: int, progress: bool) -> Path:
+def ensure_demos(cache: Path, objects: tuple[str, ...], ts: TrainSpec, jobs: int, progress: bool,
+                 rebuild: bool = False) -> Path:
+    import shutil
+
     from edge.sim.demos import record, specs
 
     out = demos_dir(cache, objects, ts)
     done = out / "DONE"
+    if rebuild and out.exists():
+        shutil.rmtree(out)
     if not done.exists():
         todo = specs(list(objects), list(ts.demonstrators), ts.grasps, ts.seed, raw=False)
         counts = record(todo, out, jobs=jobs, progress=progress)
@@ -158,19 +191,32 @@ def ensure_demos(cache: Path, objects: tuple[str, ...], ts: TrainSpec, jobs: int
     return out
 
 
+def checkpoint_path(model: str, cache: Path, objects: tuple[str, ...], ts: TrainSpec) -> Path:
+    """Where the cached checkpoint lives: keyed by model, objects, recipe, the model config (hashed) and the
+    code version of the demonstrations and of the model/training (code_digest)."""
+    import hashlib
+
+    from inference.model import TKSTGNConfig
+
+    mcfg = TKSTGNConfig(model=cast("ModelName", model))  # a cell's approach name; the config checks it
+    cfg = hashlib.sha256(repr(mcfg).encode()).hexdigest()[:8]
+    return cache / (f"{model}-{'+'.join(objects)}-g{ts.grasps}-d{len(ts.demonstrators)}-e{ts.epochs}-s{ts.seed}"
+                    f"-{ts.recipe_tag}-m{cfg}-c{code_digest(DEMO_SOURCES + MODEL_SOURCES)}.pt")
+
+
 def ensure_checkpoint(model: str, cache: Path, objects: tuple[str, ...], ts: TrainSpec, jobs: int,
-                      progress: bool = True) -> Path:
-    """A checkpoint of `model` trained on the successful demonstrations of `objects` (cached)."""
-    path = cache / (f"{model}-{'+'.join(objects)}-g{ts.grasps}-d{len(ts.demonstrators)}-e{ts.epochs}-s{ts.seed}"
-                    f"-{ts.recipe_tag}.pt")
-    if path.exists():
+                      progress: bool = True, rebuild: bool = False) -> Path:
+    """A checkpoint of `model` trained on the successful demonstrations of `objects` (cached; `rebuild`:
+    the demonstrations and the checkpoint are made again)."""
+    path = checkpoint_path(model, cache, objects, ts)
+    if path.exists() and not rebuild:
         return path
     from inference.dataset import data_files, load_episodes
     from inference.model import TKSTGNConfig
     from inference.train import TrainConfig, train
 
-    d = ensure_demos(cache, objects, ts, jobs, progress)
-    mcfg = TKSTGNConfig(model=cast("ModelName", model))  # a cell's approach name; the config checks it
+    d = ensure_demos(cache, objects, ts, jobs, progress, rebuild)
+    mcfg = TKSTGNConfig(model=cast("ModelName", model))
     eps = load_episodes([d], min_len=mcfg.history + mcfg.horizon, from_phase=ts.from_phase or None)
     held = [e for e in eps if str(e.labels.get("success", "true")).lower() == "true"]
     eps = held if len(held) >= 2 else eps  # learn from the held demonstrations (all, if too few held)

@@ -96,6 +96,22 @@ def test_extra_attempts_until_s_successes_serve_the_fems_not_the_sr(tmp_path, ca
     assert "[" in capsys.readouterr().out  # the interval is printed
 
 
+def test_cache_keys_hold_code_version_model_config_and_recipe(tmp_path):
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "a.py").write_text("x = 1\n")
+    d1 = P.code_digest((str(src),))
+    (src / "a.py").write_text("x = 2\n")
+    assert P.code_digest((str(src),)) != d1  # an edited source is a new key
+    base = P.TrainSpec()
+    k = P.checkpoint_path("tk-stgn", tmp_path, P.SEEN, base)
+    assert f"-c{P.code_digest(P.DEMO_SOURCES + P.MODEL_SOURCES)}" in k.name and "-m" in k.name
+    assert P.checkpoint_path("tk-stgn", tmp_path, P.SEEN, P.TrainSpec(lr=1e-3)) != k  # recipe
+    assert P.checkpoint_path("act", tmp_path, P.SEEN, base) != k  # model (and its config)
+    assert P.code_digest(P.DEMO_SOURCES) in P.demos_dir(tmp_path, P.SEEN, base).name
+    assert build_parser().parse_args(["--no-cache"]).no_cache
+
+
 def test_preset_quick_trains_what_it_needs_then_reuses_it(tmp_path, capsys):
     """table3 --quick: demonstrations of the seen objects, tk-stgn and act trained on them (the presets'
     recipe), every cell run; a second run finds the checkpoints in the cache and trains nothing."""
