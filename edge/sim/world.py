@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import mujoco
 import numpy as np
@@ -96,6 +97,31 @@ class Randomization:
         return cls(3, True, True, True)
 
 
+@dataclass(frozen=True)
+class AttemptVariation:
+    """What differs between two attempts on a real bench, beyond the paper's randomised settings: the
+    object's mass and friction (tolerances of a lab's objects and of a glove's wear) and each pad's gain
+    (drift of the printed force sensors between calibrations). Factors, 1 = nominal; `draw` takes them
+    uniformly in ±MASS_TOL, ±FRICTION_TOL, ±GAIN_TOL."""
+
+    mass: float = 1.0
+    friction: float = 1.0
+    pad_gain: tuple[float, ...] = ()  # (25,) or () for 1
+
+    MASS_TOL: ClassVar[float] = 0.10  # ±10 %: a fruit replica's fill, a can's contents
+    FRICTION_TOL: ClassVar[float] = 0.15  # ±15 %: surface dust, skin/glove moisture
+    GAIN_TOL: ClassVar[float] = 0.05  # ±5 % per pad: piezoresistive drift between calibrations
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator) -> AttemptVariation:
+        m, f = rng.uniform(-1.0, 1.0, 2)
+        gain = 1.0 + cls.GAIN_TOL * rng.uniform(-1.0, 1.0, NUM_NODES)
+        return cls(1.0 + cls.MASS_TOL * float(m), 1.0 + cls.FRICTION_TOL * float(f), tuple(float(g) for g in gain))
+
+    def labels(self) -> dict[str, str]:
+        return {"mass_factor": f"{self.mass:.4f}", "friction_factor": f"{self.friction:.4f}"}
+
+
 @dataclass
 class Placement:
     """What reset() drew: the hand's grasp pose and the object's offset."""
@@ -144,6 +170,9 @@ class SimWorld:
         self._ctrl_lo, self._ctrl_hi = m.actuator_ctrlrange[self._act_ids].T.copy()
         self._quat = np.array([1.0, 0.0, 0.0, 0.0])
         self._scratch: mujoco.MjData | None = None
+        self._nominal: tuple[float, np.ndarray, float] | None = None
+        self.pad_gain = np.ones(NUM_NODES)  # (25,) each pad's gain (AttemptVariation)
+        self.variation = AttemptVariation()
         self.placement = Placement()
         self.grasp_pos = np.zeros(3)
         self.grasp_rot = np.eye(3)
@@ -245,6 +274,21 @@ class SimWorld:
                 z = d.geom_xpos[g][2] - abs(rm[2, 2]) * size[1] - size[0]
             low = min(low, float(z))
         return low
+
+    def vary(self, v: AttemptVariation) -> None:
+        """Apply an attempt's variation (from the nominal object and glove every time, so a world used for
+        many episodes does not accumulate it); AttemptVariation() restores the nominal."""
+        m = self.model
+        if self._nominal is None:
+            self._nominal = (float(m.body_mass[self._obj_body]), m.body_inertia[self._obj_body].copy(),
+                             float(m.geom_friction[self._obj_geom, 0]))
+        mass, inertia, mu = self._nominal
+        m.body_mass[self._obj_body] = mass * v.mass
+        m.body_inertia[self._obj_body] = inertia * v.mass
+        m.geom_friction[self._obj_geom, 0] = mu * v.friction
+        self.pad_gain = np.asarray(v.pad_gain, np.float64) if v.pad_gain else np.ones(NUM_NODES)
+        self.variation = v
+        self._pads_at = -1.0
 
     def posture_from_flexion(self, per_finger_rad: np.ndarray) -> np.ndarray:
         """(20,) joint angles with each finger's total flexion (5,) spread over its joints."""
@@ -363,8 +407,9 @@ class SimWorld:
         return (theta.astype(np.float32), theta_dot.astype(np.float32), h.astype(np.float32), valid.copy())
 
     def tactile_n(self) -> np.ndarray:
-        """(25,) what the pads read (N): clipped at each pad's range (saturation), 0 on invalid pads."""
-        return np.where(self.placement.pad_valid, np.minimum(self._pads()[0], self.pad_range_n), 0.0)
+        """(25,) what the pads read (N): the contact force times the pad's gain, clipped at each pad's range
+        (saturation), 0 on invalid pads."""
+        return np.where(self.placement.pad_valid, np.minimum(self._pads()[0] * self.pad_gain, self.pad_range_n), 0.0)
 
     def glove_sample(self, rig: str, t_capture_ns: int, seq: int = 0) -> GloveSample:
         theta, theta_dot, h, valid = self.glove_state()
@@ -379,5 +424,6 @@ def pad_range_from_calibration(cal) -> np.ndarray:
     return np.where(full > 0, full, PAD_RANGE_N)
 
 
-__all__ = ["SimWorld", "pad_range_from_calibration", "PAD_RANGE_N", "SimulationError", "Randomization", "Placement",
+__all__ = ["SimWorld", "AttemptVariation", "pad_range_from_calibration", "PAD_RANGE_N", "SimulationError",
+           "Randomization", "Placement",
            "LIFT_M", "RETRACT_M", "FINGER_R"]

@@ -51,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cache-dir", default=None, metavar="DIR",
                    help="demonstrations and trained checkpoints, keyed by recipe, model config and code version "
                         "(default: grasp-report/cache)")
+    p.add_argument("--no-variation", action="store_true",
+                   help="no per-attempt object mass (±10 %%) / friction (±15 %%) and pad gain (±5 %%) variation")
     p.add_argument("--no-cache", action="store_true",
                    help="make the demonstrations and checkpoints again even if the cache has them")
     p.add_argument("--train-grasps", type=int, default=None, help="demonstrations per demonstrator and object (30)")
@@ -188,7 +190,8 @@ def main(argv: list[str] | None = None) -> int:
             for obj in plan.objects:
                 for k in range(plan.attempts):
                     todo.append(AttemptSpec(c.approach, obj, k, args.seed, c.setting, c.hand,
-                                            ckpt.get((c.approach, c.train_objects), ""), c.label, n, args.backend))
+                                            ckpt.get((c.approach, c.train_objects), ""), c.label, n, args.backend,
+                                            variation=not args.no_variation))
                     n += 1
     except (ValueError, OSError) as e:
         print(f"glh bench grasp: {e}", file=sys.stderr)

@@ -17,7 +17,10 @@ out: window, forward, mapping, safety) and stored as
 Command.t_command_ns - t_capture_ns, so it is read back from the recording.
 
 Each attempt is seeded by (seed, object, attempt): every approach meets the
-same placements, angles, postures and invalid pads.
+same placements, angles, postures and invalid pads, and the same per-attempt
+variation of the object and the glove (edge.sim.world.AttemptVariation: mass
+±10 %, friction ±15 %, each pad's gain ±5 %; recorded as the start event's
+mass_factor / friction_factor labels; `variation=False`, `--no-variation`: off).
 """  # noqa: E501 - one-line examples, pasted whole
 
 from __future__ import annotations
@@ -77,6 +80,7 @@ class AttemptSpec:
     number: int = 0  # episode number inside the recording
     backend: Backend = "torch"
     extra: bool = False  # an extra attempt, run only to reach S successes for the FEMs (not counted in SR)
+    variation: bool = True  # per-attempt object mass / friction and pad gain (edge.sim.world.AttemptVariation)
 
     @property
     def episode_seed(self) -> int:
@@ -155,20 +159,34 @@ def set_pregrasp_posture(world, profile) -> None:
 
 # ---- one attempt ------------------------------------------------------------------------------
 
+def attempt_variation(spec: AttemptSpec):
+    """The attempt's AttemptVariation: drawn from (seed, object, attempt), the same for every approach."""
+    from edge.sim.world import AttemptVariation
+
+    if not spec.variation:
+        return AttemptVariation()
+    return AttemptVariation.draw(np.random.default_rng([spec.seed, spec.episode_seed, 2]))
+
+
 def _run_human(spec: AttemptSpec) -> AttemptResult:
     from edge.sim.episode import EpisodeSpec, run_episode
     from protocol import codec
     from protocol.messages import Event
 
+    from edge.sim.world import SimWorld
+
+    world = SimWorld(HUMAN_SKELETON, spec.object)
+    var = attempt_variation(spec)
+    world.vary(var)
     r = run_episode(EpisodeSpec(spec.object, HUMAN_SKELETON, spec.seed, spec.episode_seed, rig=spec.rig,
-                                randomization=randomization(spec.setting), raw=False, t0_ns=spec.t0_ns))
+                                randomization=randomization(spec.setting), raw=False, t0_ns=spec.t0_ns), world)
     if r.error:
         return AttemptResult(spec, False, 0.0, 0.0, [], r.error)
     out = []
     for m in r.messages:
         if isinstance(m, Event) and m.kind in ("start", "stop"):
             m.episode = spec.number
-            m.labels = {**m.labels, **_labels(spec)}
+            m.labels = {**m.labels, **_labels(spec), **var.labels()}
         out.append((codec.key_for(m), codec.encode(m), m.t_capture_ns))
     return AttemptResult(spec, r.success, r.lift_m, r.slip_m, out)
 
@@ -190,6 +208,8 @@ def _run_robot(spec: AttemptSpec) -> AttemptResult:
     world = SimWorld(f"hand-18.5cm-{profile.side}", spec.object, spec.hand)
     rng = np.random.default_rng([spec.seed, spec.episode_seed])
     world.reset(rng, randomization(spec.setting))
+    var = attempt_variation(spec)
+    world.vary(var)
     jitter_placement(world, np.random.default_rng([spec.seed, spec.episode_seed, 1]))
     if not randomization(spec.setting).initial_posture:
         set_pregrasp_posture(world, profile)
@@ -215,7 +235,7 @@ def _run_robot(spec: AttemptSpec) -> AttemptResult:
 
     obj = world.obj
     emit(Event(spec.rig, 0, t_ns(0.0), "start", spec.number,
-               {"object": obj.name, "grasp_mode": obj.grasp_mode, "source": "sim", **_labels(spec)}))
+               {"object": obj.name, "grasp_mode": obj.grasp_mode, "source": "sim", **_labels(spec), **var.labels()}))
     steps = int(round(1.0 / CONTROL_HZ / world.dt))
     n_control = int(round(EPISODE_S * CONTROL_HZ))
     glove_every = CONTROL_HZ / GLOVE_HZ

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from inference.grasp_bench import presets as P
@@ -169,3 +170,26 @@ def test_sigterm_stops_the_workers_and_finalises_the_recordings(tmp_path, checkp
     assert p.returncode == 130 and "interrupted" in err, err[-2000:]
     assert not workers(before), "workers left running"
     assert Recording(rec).episodes()  # finalised: the index is readable
+
+
+def test_attempts_vary_deterministically_per_seed_and_attempt():
+    """Every attempt draws its own object mass / friction and pad gains from (seed, object, attempt): the
+    same attempt twice is the same bytes, the next attempt differs, and the draw stays in the documented
+    ranges; --no-variation is the nominal object."""
+    from edge.sim.world import AttemptVariation
+    from inference.grasp_bench.runner import attempt_variation
+
+    a0, a0b = attempt_variation(AttemptSpec("admittance", "citrus", 0)), attempt_variation(AttemptSpec("admittance",
+                                                                                                       "citrus", 0))
+    a1 = attempt_variation(AttemptSpec("admittance", "citrus", 1))
+    assert a0 == a0b and a0 != a1
+    draws = [attempt_variation(AttemptSpec("human", "bottleS", k)) for k in range(50)]
+    assert all(abs(d.mass - 1) <= AttemptVariation.MASS_TOL and abs(d.friction - 1) <= AttemptVariation.FRICTION_TOL
+               and max(abs(g - 1) for g in d.pad_gain) <= AttemptVariation.GAIN_TOL for d in draws)
+    assert np.std([d.mass for d in draws]) > 0.03  # spread over the range, not one value
+    assert attempt_variation(AttemptSpec("human", "bottleS", 3, variation=False)) == AttemptVariation()
+    r0 = run_attempt(AttemptSpec("admittance", "peach", 0))
+    r0b = run_attempt(AttemptSpec("admittance", "peach", 0))
+    r1 = run_attempt(AttemptSpec("admittance", "peach", 0, variation=False))  # the same attempt, nominal
+    glove = lambda r: [p for k, p, _t in r.encoded if k.endswith("glove/sample")]  # noqa: E731
+    assert glove(r0) == glove(r0b) and glove(r0) != glove(r1)
