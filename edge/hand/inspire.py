@@ -36,7 +36,7 @@ import numpy as np
 
 from edge.hand.driver import DriverConfig, DriverState, HandDriver
 from edge.hand.profile import HandProfile
-from edge.hand.serial_port import is_simulated, open_serial
+from edge.hand.serial_port import PORT_ERRORS, is_simulated, open_serial
 from protocol.errors import DriverError
 
 log = logging.getLogger("glh.hand.inspire")
@@ -249,7 +249,7 @@ class InspireDriver(HandDriver):
                 self._discard_until(t_req + 2 * cfg.timeout_s)  # a late answer must not pass for the retry's
                 if attempt == cfg.retries or t_req - t0 + 3 * cfg.timeout_s > cfg.exchange_budget_s:
                     break  # no retry fits the budget: the retry's window would end after it
-            except OSError as e:  # serial.SerialException is an OSError: the port is gone
+            except PORT_ERRORS as e:  # serial.SerialException is an OSError: the port is gone
                 raise DriverError(f"inspire: port {cfg.port}: {e}") from None
         c = self.counters
         raise DriverError(f"inspire: hand id {cfg.hand_id} on {cfg.port}: no valid answer within "

@@ -145,10 +145,14 @@ class PtyDevice:
         return self
 
     def unplug(self) -> None:
+        """Close the master; returns once the host side sees the hangup. (The kernel releases the master only
+        when the serving thread's select() on it returns, up to 20 ms later: until then the slave still works.)"""
         with self._lock:
             if self.plugged:
                 self.plugged = False
                 os.close(self.master)
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout=2.0)
 
     def stop(self) -> None:
         self._stop.set()

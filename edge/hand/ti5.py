@@ -11,7 +11,8 @@ status STATUS_UNMEASURED and 0 N, flagged as echoed (position_measured and
 force_measured False; when idle, read() writes the last frame again once it is older than
 stale_after_s, so the echo is never older than that and a lost port is noticed),
 and the controller enforces the force ceiling from the glove's pads alone.
-Faults it can see: a write that fails or is short (retried, then DriverError);
+Faults it can see: a write or flush that fails or is short (retried, then DriverError: any error pyserial
+raises on a vanished port, termios.error from the flush included);
 bytes from a hand that should never answer are discarded and counted.
 """
 
@@ -23,7 +24,7 @@ import numpy as np
 
 from edge.hand.driver import STATUS_UNMEASURED, DriverConfig, DriverState, HandDriver
 from edge.hand.profile import HandProfile
-from edge.hand.serial_port import is_simulated, open_serial
+from edge.hand.serial_port import PORT_ERRORS, is_simulated, open_serial
 from protocol.errors import DriverError
 
 SYNC = b"\xff\xff"
@@ -81,7 +82,7 @@ class Ti5Driver(HandDriver):
         if self.port is not None:
             try:
                 self.port.close()
-            except OSError:
+            except PORT_ERRORS:
                 pass
             self.port = None
         if self.sim is not None:
@@ -93,7 +94,7 @@ class Ti5Driver(HandDriver):
             n = self.port.in_waiting
             if n:
                 self.counters["unexpected bytes"] += len(self.port.read(n))
-        except OSError:
+        except PORT_ERRORS:
             pass  # the write below reports a lost port
 
     def send(self, setpoint: np.ndarray, force_limit_n: np.ndarray) -> None:
@@ -114,8 +115,8 @@ class Ti5Driver(HandDriver):
                         self.counters["retried"] += 1
                     return
                 last = DriverError("short write")
-            except OSError as e:
-                last = e
+            except PORT_ERRORS as e:  # flush(): termios.error, not an OSError, when the port vanished mid-write
+                last = e if isinstance(e, OSError) else OSError(*e.args)  # "[Errno 5] Input/output error"
             self.counters["write failures"] += 1
         raise DriverError(f"ti5: {self.config.port}: write failed after {self.config.retries + 1} attempts: {last}")
 

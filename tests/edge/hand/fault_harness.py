@@ -42,6 +42,7 @@ class Outcome:
     unreached: list[str] = field(default_factory=list)
     t_error: float | None = None  # when the loop ended on a DriverError
     t_final_safe: float | None = None  # when the fatal path's safe state returned
+    loop_exception: str | None = None  # an exception that escaped control_loop (a bug: it must end in stats.error)
 
     @property
     def exit_code(self) -> int:
@@ -89,7 +90,13 @@ def run_fault(driver_name: str, fault: str | None, fault_at_s: float = 0.6, run_
     ctl = HandController(p, cfg, driver_measures_force=drv.measures_force)
     with drv:
         stats = {}
-        loop = threading.Thread(target=lambda: stats.update(s=control_loop(ctl, drv, inbox, emit, stop, cfg, p.name)))
+        def run_loop() -> None:
+            try:
+                stats.update(s=control_loop(ctl, drv, inbox, emit, stop, cfg, p.name))
+            except BaseException as e:  # noqa: BLE001 - recorded for the test to fail on, not lost in the thread
+                out.loop_exception = f"{type(e).__module__}.{type(e).__name__}: {e}"
+
+        loop = threading.Thread(target=run_loop)
         loop.start()
         t0 = time.monotonic()
         closing = np.full((2, 25), 0.6, np.float32)

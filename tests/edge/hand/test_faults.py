@@ -103,6 +103,24 @@ def test_inspire_discards_an_answer_to_another_register():
         assert st.position.tolist() == [1000.0] * 6 and st.position_measured == (True,) * 6
 
 
+def test_ti5_port_gone_between_write_and_flush_is_a_driver_error():
+    """The pty's master closes right after a frame was written: pyserial's flush() (termios.tcdrain) raises
+    termios.error, which is not an OSError; it is a failed attempt like any other -> DriverError naming the port."""
+    with make_driver("ti5", load_profile("ti5-right"), DriverConfig(port="sim://ti5")) as d:
+        write = d.port.write
+
+        def write_then_unplug(data):
+            n = write(data)  # the real write succeeds ...
+            d.sim.pty.unplug()  # ... then the adapter is pulled, before the flush
+            return n
+
+        d.port.write = write_then_unplug
+        with pytest.raises(DriverError, match=r"ti5: sim://ti5: write failed after 4 attempts: .*\[Errno 5\]"):
+            d.send(load_profile("ti5-right").open_position, np.zeros(6))
+        assert d.counters["write failures"] == 4
+        d.port.write = write
+
+
 def test_motor_ids_are_the_protocols_and_the_bitrate_is_checked():
     p = load_profile("ry-h1-left")
     bad = replace(p, actuators=(replace(p.actuators[0], driver_index=7),) + p.actuators[1:])
@@ -140,6 +158,7 @@ def test_fault_matrix(driver, fault):
     o = run_fault(driver, FAULTS[fault])
     want = EXPECT[(driver, fault)]
     assert o.t_fault < float("inf"), "the fault was never injected"
+    assert o.loop_exception is None, o.loop_exception  # every device failure ends as stats.error, in the loop
     if want == "fatal":
         assert o.exit_code == 3 and o.error
         # the device's silence is noticed within the exchange budget, and the best-effort safe state takes
