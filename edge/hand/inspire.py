@@ -17,7 +17,10 @@ and register address are the request's and it arrives within `timeout_s` of
 it; anything else (a late answer to an earlier request, garbage, a bad
 checksum) is discarded and counted in `counters`. After a silent window the
 driver waits another `timeout_s` (discarding what comes) before it retries,
-so a late answer can never be taken for the retry's; retries stop at
+so an answer up to two windows late never passes for the retry's (one later
+still, e.g. three windows late, can land in the retry's window and cannot be
+told apart: the protocol has no sequence number; data read on a retry is
+flagged stale); retries stop at
 `retries` or when the exchange budget (two control periods in `glh hand`) is
 spent -> DriverError. Faults: a non-zero ERROR byte or a STATUS code of 5, 6
 or 7 (current protection, locked-rotor stop, fault stop; inferred) is the
@@ -149,6 +152,7 @@ class InspireDriver(HandDriver):
         self.slots = np.array(slots)  # (C,) register slot of each actuator
         self.last_force_raw: np.ndarray | None = None
         self.retried = 0  # requests that needed a retry
+        self.last_on_retry = False  # the last exchange was answered on a retry: maybe an earlier attempt's late answer
         self._buf = bytearray()
         self._t_chunk = 0  # time.time_ns() when the last chunk arrived
 
@@ -239,6 +243,7 @@ class InspireDriver(HandDriver):
                 t_req = time.monotonic()
                 got = self._await(cmd, addr, t_req + cfg.timeout_s)
                 if got is not None:
+                    self.last_on_retry = attempt > 0
                     if attempt:
                         self.retried += 1
                         self.counters["retried"] += 1
@@ -313,9 +318,12 @@ class InspireDriver(HandDriver):
 
     def read(self) -> DriverState:
         raw_angle, t_read = self._read_register("ANGLE_ACT", 2 * N_SLOTS)
+        maybe_late = self.last_on_retry
         angle = unpack_i16(raw_angle)  # (6,) slot order
         force = unpack_i16(self.read_register("FORCE_ACT", 2 * N_SLOTS))  # (6,) signed raw
+        maybe_late |= self.last_on_retry
         err_status = self.read_register("ERROR", 2 * N_SLOTS)  # ERROR (6 × u8) then STATUS (6 × u8)
+        maybe_late |= self.last_on_retry
         errors, status = err_status[:N_SLOTS], err_status[N_SLOTS:]
         s = self.slots
         c = len(s)
@@ -323,7 +331,7 @@ class InspireDriver(HandDriver):
         faults = tuple(describe_fault(int(errors[i]), int(status[i])) for i in s)
         return DriverState(t_read, angle[s].astype(np.float64), force_n.astype(np.float64),
                            tuple(int(status[i]) for i in s), tuple(int(errors[i]) for i in s),
-                           position_measured=(True,) * c, force_measured=(True,) * c, stale=(False,) * c,
+                           position_measured=(True,) * c, force_measured=(True,) * c, stale=(maybe_late,) * c,
                            fault=faults)
 
     def probe(self) -> list[tuple[str, str]]:

@@ -26,7 +26,12 @@ from protocol.messages import Command, Event, GloveSample, HandState, Message, T
 HANDS = {"inspire": ("inspire-right", {"port": "sim://inspire"}),
          "ruiyan": ("ry-h1-left", {"can_interface": "virtual"}),
          "ti5": ("ti5-right", {"port": "sim://ti5"})}
-FAULTS = {"late reply": "delay=0.3", "mute actuator": "mute:index", "status error": "status:index=0x10",
+#: "late reply" is 1.5 windows late (TEST_TIMEOUT_S): after the window, inside the late window both drivers discard
+#: in, so every attempt fails whatever the scheduling. (0.3 s = 3 windows sat at the very end of the retry's window:
+#: the first attempt's answer was taken for the retry's or not by a few ms of scheduling, so Inspire exchanges
+#: "succeeded" 0.3 s late at random and the fault was declared late or never. The protocols cannot tell such an
+#: answer from the retry's: test_inspire_an_answer_three_windows_late_is_flagged_stale covers that case.)
+FAULTS = {"late reply": "delay=0.15", "mute actuator": "mute:index", "status error": "status:index=0x10",
           "garbage": "garbage", "unplug": "unplug"}
 RATE_HZ = 15.0
 TEST_TIMEOUT_S, TEST_BUDGET_PERIODS = 0.1, 6.0  # the tests' windows: stalls of 100+ ms under a load of 8 on 2 cores
@@ -149,7 +154,7 @@ def main() -> None:
     for d in HANDS:
         for name, spec in FAULTS.items():
             if name == "late reply":
-                spec = "delay=0.08"  # late for glh hand's 25 ms window (the tests' 100 ms window needs 0.3 s)
+                spec = "delay=0.0375"  # 1.5 of glh hand's 25 ms windows (the tests' 100 ms window: 0.15 s)
             o = run_fault(d, spec, timeout_s=0.025, budget_periods=2.0)  # glh hand's defaults
             t = o.time_to_safe_s()
             ev = o.events()

@@ -121,6 +121,20 @@ def test_ti5_port_gone_between_write_and_flush_is_a_driver_error():
         d.port.write = write
 
 
+def test_inspire_an_answer_three_windows_late_is_flagged_stale():
+    """125 ms late with a 50 ms window: each first attempt's answer lands in the middle of the retry's window.
+    The protocol cannot tell it from the retry's own answer; the driver takes it but flags the data stale."""
+    with make_driver("inspire", load_profile("inspire-right"),
+                     DriverConfig(port="sim://inspire", timeout_s=0.05, budget_s=2.0)) as d:
+        d.sim.pty.delay_s = 0.125
+        st = d.read()
+        assert st.stale == (True,) * 6 and d.counters["retried"] >= 1
+        d.sim.pty.delay_s = 0.0
+        time.sleep(0.4)  # the second attempts' answers arrive and are discarded as late
+        st = d.read()  # answered at the first attempt: fresh again
+        assert st.stale == (False,) * 6 and st.position.tolist() == [1000.0] * 6
+
+
 def test_motor_ids_are_the_protocols_and_the_bitrate_is_checked():
     p = load_profile("ry-h1-left")
     bad = replace(p, actuators=(replace(p.actuators[0], driver_index=7),) + p.actuators[1:])
@@ -161,9 +175,13 @@ def test_fault_matrix(driver, fault):
     assert o.loop_exception is None, o.loop_exception  # every device failure ends as stats.error, in the loop
     if want == "fatal":
         assert o.exit_code == 3 and o.error
-        # the device's silence is noticed within the exchange budget, and the best-effort safe state takes
-        # at most one more budget
-        bound = 2 * TEST_BUDGET_PERIODS * PERIOD + 0.3
+        # the device's silence is noticed in the exchange that was in flight (or the next): the loop commands
+        # nothing more, whatever the host's load; then the best-effort safe state. In time: one budget to
+        # notice, one for the safe state (0.87 s of 1.1 s for a late reply on an idle host): the bound is a
+        # generous sanity check of that, a loaded host stalls the threads for 100s of ms
+        after = [c for c in o.commands_after(0.0) if not c.safe]
+        assert len(after) <= 1, f"{len(after)} commands after the fault: the loop went on"
+        bound = 2 * (2 * TEST_BUDGET_PERIODS * PERIOD) + 0.5
         assert o.time_to_safe_s() is not None and o.time_to_safe_s() < bound, o.time_to_safe_s()
         assert [e for e in o.events() if e.kind == "error"]
         if fault == "mute actuator":  # every other motor still answered and got the safe state
