@@ -117,7 +117,8 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     """Read and check a checkpoint dict (not yet a model); CheckpointError says what is wrong."""
     path = Path(path)
     if path.is_dir():
-        raise CheckpointError(f"{path}: is a directory, not a checkpoint file (give the .pt that `glh train --out` wrote)")
+        raise CheckpointError(f"{path}: is a directory, not a checkpoint file "
+                              "(give the .pt that `glh train --out` wrote)")
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file (train one: glh train --data DIR --out FILE.pt)")
     try:

@@ -1,4 +1,5 @@
-"""Output paths (and list flags) checked before the work: a bad `--out` / `--json` is one line up front, not a traceback at the end.
+"""Output paths (and list flags) checked before the work: a bad `--out` / `--json` is one line up front,
+not a traceback at the end.
 
     python -c "from protocol.paths import output_file; output_file('/proc/x.json', '--json')"
 

@@ -86,12 +86,14 @@ CASES = [
     case("glove-tactile-port-missing", "glove --source tactile --duration 1 --tactile-port {tmp}/ttyNONE "
          + " ".join(ZENOH), "{tmp}/ttyNONE", "--tactile-port"),
     *(case(f"{argv.split()[0]}-negative-seed", f"{argv} --seed -1", "seed -1") for argv in (
-        "glove --source synthetic --duration 1 " + " ".join(ZENOH), "sim demos --objects bottleS --grasps 1 --out {tmp}/d",
+        "glove --source synthetic --duration 1 " + " ".join(ZENOH),
+        "sim demos --objects bottleS --grasps 1 --out {tmp}/d",
         "bench grasp --approach admittance --objects bottleS --attempts 1 --out {tmp}/g",
         "train --data {demos} --epochs 1 --out {tmp}/x.pt", "up --duration 1 --port 0 --out {tmp}/r")),
     case("sim-world-episodes-zero", "sim world --episodes 0 " + " ".join(ZENOH), "--episodes 0"),
     case("sim-world-episode-length-negative", "sim world --episode-s -1 " + " ".join(ZENOH), "--episode-s -1"),
-    case("calibrate-baud-zero", "calibrate tactile --port loop:// --weights 50g --out {tmp}/c.toml --baud 0", "--baud 0"),
+    case("calibrate-baud-zero", "calibrate tactile --port loop:// --weights 50g --out {tmp}/c.toml --baud 0",
+         "--baud 0"),
     case("glove-tactile-baud-zero", "glove --source tactile --tactile-port loop:// --tactile-baud 0 --duration 1 "
          + " ".join(ZENOH), "--tactile-baud 0"),
     case("bench-inference-batches-zero", "bench inference --batches 0", "--batches"),
@@ -143,7 +145,8 @@ def inputs(tmp_path_factory) -> dict[str, str]:
                         "--demonstrators", "hand-18.5cm-right", "--jobs", "1", "--no-progress", "--out",
                         str(tmp / "demos")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
-    return {"tmp": str(tmp), "nan": str(tmp / "nan.pt"), "zerostd": str(tmp / "zerostd.pt"), "nan_tensor": name, "strcfg": str(tmp / "strcfg.pt"),
+    return {"tmp": str(tmp), "nan": str(tmp / "nan.pt"), "zerostd": str(tmp / "zerostd.pt"), "nan_tensor": name,
+            "strcfg": str(tmp / "strcfg.pt"),
             "file": str(tmp / "bad.toml"), "demos": str(tmp / "demos")}
 
 

@@ -294,7 +294,8 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as e:  # --help (0) or a usage error (2)
         return int(e.code or 0)
     if args.baud <= 0:
-        print(f"glh calibrate: --baud {args.baud}: must be positive (the board runs at {DEFAULT_BAUD})", file=sys.stderr)
+        print(f"glh calibrate: --baud {args.baud}: must be positive (the board runs at {DEFAULT_BAUD})",
+              file=sys.stderr)
         return EXIT_USAGE
     if args.frames < 1:
         ap.print_usage(sys.stderr)
