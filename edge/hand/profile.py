@@ -7,7 +7,7 @@ A profile names its C actuators in command order: each with its range
 (`lo`..`hi`, raw driver units), its `open` and `closed` positions (the
 closing direction is sign(closed - open)), `units`, `driver_index` (the
 actuator's slot in the driver's own order: Inspire register slot 0-5, Ruiyan
-motor id 1-127, Ti5 batch slot 0-5, sim joint 0-18, checked against the
+motor id 1-6, Ti5 batch slot 0-5, sim joint 0-18, checked against the
 profile's `driver`), the finger it moves, its
 safety limits (`force_ceiling_n` never commanded above, `force_max_n` the
 actuator's rating, `max_step` the largest set-point change per control
@@ -69,7 +69,7 @@ MAX_ACTUATORS = NUM_NODES  # the action space never exceeds the human hand's
 DRIVER_INDEX: dict[str, tuple[int, int]] = {
     "inspire": (0, 5),  # register slots: 0 pinky .. 5 thumb rotation
     "ti5": (0, 5),  # batch-frame slots
-    "ruiyan": (1, 127),  # CAN motor ids
+    "ruiyan": (1, 6),  # the RY-H1 motor ids (edge/hand/ruiyan.py MOTOR_IDS)
     "sim": (0, 18),  # joints in protocol.topology node order (the wrist is not actuated)
     "ideal": (0, MAX_ACTUATORS - 1),
 }

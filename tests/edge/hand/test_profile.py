@@ -102,6 +102,11 @@ def test_driver_index_is_checked_against_the_profiles_driver(tmp_path):
     with pytest.raises(ConfigError, match=r"bad.toml:9: actuator\[0\].driver_index: 7 outside 0..5, the slots of "
                                           r"driver 'inspire'"):
         load_profile(f)
+    ruiyan = tmp_path / "ry.toml"  # the RY-H1 has motor ids 1-6: `glh hand check` refuses what the driver refuses
+    ruiyan.write_text(GOOD.replace('side = "right"', 'side = "right"\ndriver = "ruiyan"').replace(
+        "driver_index = 0", "driver_index = 7"))
+    with pytest.raises(ConfigError, match=r"ry.toml:9: actuator\[0\].driver_index: 7 outside 1..6"):
+        load_profile(ruiyan)
     child = tmp_path / "child.toml"  # inherited actuators are checked against the child's driver too
     child.write_text('extends = "sim"\nname = "c"\ndriver = "inspire"\n')
     with pytest.raises(ConfigError, match="has slots 0..5; inherited actuator"):
